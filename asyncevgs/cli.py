@@ -1,0 +1,75 @@
+"""The ``asyncevgs`` command line: it only wires stages that live in the library.
+
+Each command group is a module exposing ``COMMAND``: a tyro-parsable type (one dataclass, or a Union
+of ``Annotated[..., tyro.conf.subcommand(name)]`` dataclasses) whose instances have ``run() -> int``.
+Groups are imported lazily so that ``asyncevgs events info`` never pays for torch or numba.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+import tyro
+
+from asyncevgs.errors import AsyncEvGSError
+
+# group name -> (module, one-line help). Keep alphabetical within the pipeline order.
+GROUPS: dict[str, tuple[str, str]] = {
+    "events": ("asyncevgs.events.cli", "inspect and convert raw event streams (info, convert)"),
+    "scene": ("asyncevgs.scene_cli", "validate a scene folder (check)"),
+    "simulate": ("asyncevgs.synth.cli", "generate a synthetic blurred-RGB + event scene with ground truth"),
+    "e2v": ("asyncevgs.e2v.cli", "events to grayscale frames (run, train)"),
+    "demo": ("asyncevgs.demo", "run the pipeline that exists so far on an embedded default scene"),
+}
+
+
+def _top_help() -> str:
+    lines = [
+        "usage: asyncevgs COMMAND [ARGS...]",
+        "",
+        "3D Gaussian Splatting from motion-blurred RGB and an unsynchronised event camera.",
+        "",
+        "commands:",
+    ]
+    width = max(len(g) for g in GROUPS)
+    lines += [f"  {g:<{width}}  {h}" for g, (_, h) in GROUPS.items()]
+    lines += ["", "Run 'asyncevgs COMMAND --help' for the options of a command."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``asyncevgs`` executable; returns the process exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_top_help())
+        return 0 if argv else 2
+    if argv[0] == "--version":
+        from asyncevgs import __version__
+
+        print(__version__)
+        return 0
+    group = argv[0]
+    if group not in GROUPS:
+        print(f"asyncevgs: unknown command {group!r}\n\n{_top_help()}", file=sys.stderr)
+        return 2
+    try:
+        module = importlib.import_module(GROUPS[group][0])
+    except ModuleNotFoundError as e:  # a group whose stage is not built yet
+        if e.name and e.name.startswith("asyncevgs"):
+            print(f"asyncevgs: command {group!r} is not available in this build ({e.name} missing)", file=sys.stderr)
+            return 2
+        raise
+    try:
+        cmd = tyro.cli(module.COMMAND, args=argv[1:], prog=f"asyncevgs {group}")
+        return int(cmd.run() or 0)
+    except AsyncEvGSError as e:
+        print(f"asyncevgs {group}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"asyncevgs {group}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

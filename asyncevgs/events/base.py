@@ -1,0 +1,248 @@
+"""Event containers and the one reader interface every format implements.
+
+Events follow CONVENTIONS.md: ``x, y`` uint16, ``t`` int64 microseconds (event clock), ``p`` int8 in
+{-1, +1}, sorted by ``t``. Windows are half-open ``[t0, t1)``.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from asyncevgs.errors import InputError
+
+
+@dataclass
+class Events:
+    """A batch of CD events, struct-of-arrays. All arrays have shape [N]."""
+
+    x: np.ndarray  # uint16 column
+    y: np.ndarray  # uint16 row
+    t: np.ndarray  # int64 microseconds, non-decreasing
+    p: np.ndarray  # int8, +1 ON / -1 OFF
+
+    def __post_init__(self) -> None:
+        self.x = np.asarray(self.x, dtype=np.uint16)
+        self.y = np.asarray(self.y, dtype=np.uint16)
+        self.t = np.asarray(self.t, dtype=np.int64)
+        self.p = np.asarray(self.p, dtype=np.int8)
+        n = len(self.t)
+        if not (len(self.x) == len(self.y) == len(self.p) == n):
+            raise InputError(f"event arrays differ in length: x {len(self.x)}, y {len(self.y)}, t {n}, p {len(self.p)}")
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def __getitem__(self, idx: slice | np.ndarray) -> Events:
+        return Events(self.x[idx], self.y[idx], self.t[idx], self.p[idx])
+
+    @staticmethod
+    def empty() -> Events:
+        return Events(np.zeros(0, np.uint16), np.zeros(0, np.uint16), np.zeros(0, np.int64), np.zeros(0, np.int8))
+
+    @staticmethod
+    def concatenate(parts: list[Events]) -> Events:
+        if not parts:
+            return Events.empty()
+        return Events(
+            np.concatenate([e.x for e in parts]),
+            np.concatenate([e.y for e in parts]),
+            np.concatenate([e.t for e in parts]),
+            np.concatenate([e.p for e in parts]),
+        )
+
+    def window(self, t0: int, t1: int) -> Events:
+        """Events with ``t0 <= t < t1`` (needs sorted ``t``)."""
+        i0, i1 = np.searchsorted(self.t, [t0, t1], side="left")
+        return self[int(i0) : int(i1)]
+
+
+@dataclass
+class Triggers:
+    """External trigger edges, shape [M] each: ``t`` int64 us, ``value`` int8 (edge 1 rising / 0 falling), ``id`` int8 channel."""
+
+    t: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    value: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
+    id: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
+
+    def __post_init__(self) -> None:
+        self.t = np.asarray(self.t, dtype=np.int64)
+        self.value = np.asarray(self.value, dtype=np.int8)
+        self.id = np.asarray(self.id, dtype=np.int8)
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @staticmethod
+    def concatenate(parts: list[Triggers]) -> Triggers:
+        if not parts:
+            return Triggers()
+        return Triggers(np.concatenate([p.t for p in parts]), np.concatenate([p.value for p in parts]), np.concatenate([p.id for p in parts]))
+
+
+class EventReader(abc.ABC):
+    """One interface over every event file format.
+
+    Subclasses implement ``_iter_raw`` (decoded batches in file order, any size) and set ``format``,
+    ``width``, ``height`` and, where the format knows it without a full scan, ``count``. Everything
+    else (chunking by count or time, time slices, validation of order and coordinates) is shared.
+    """
+
+    format: str = "unknown"
+
+    def __init__(self, path: str | Path, width: int | None = None, height: int | None = None):
+        self.path = Path(path)
+        self.width: int | None = width
+        self.height: int | None = height
+        self.count: int | None = None  # total CD events, when known without a scan
+        self.check_order = True  # False only for tools that repair order (convert --sort)
+        self._triggers: list[Triggers] = []
+        self._scanned = False  # a full pass completed, so _triggers is complete
+
+    # --- to implement -------------------------------------------------------------------------
+    @abc.abstractmethod
+    def _iter_raw(self, t_start: int | None = None) -> Iterator[tuple[Events, Triggers]]:
+        """Yield (events, triggers) batches in file order. ``t_start`` is a hint: a reader with an
+        index may skip batches that end before it (the caller still filters)."""
+
+    # --- shared -------------------------------------------------------------------------------
+    def _checked(self, t_start: int | None = None) -> Iterator[Events]:
+        """Batches with order and bounds validated; triggers collected on the side."""
+        last_t = None
+        seen = 0
+        self._triggers = []
+        self._scanned = False
+        for ev, tr in self._iter_raw(t_start):
+            if len(tr):
+                self._triggers.append(tr)
+            if len(ev) == 0:
+                continue
+            self._validate(ev, seen, last_t)
+            last_t = int(ev.t[-1])
+            seen += len(ev)
+            yield ev
+        self._scanned = t_start is None
+
+    def _validate(self, ev: Events, seen: int, last_t: int | None) -> None:
+        if self.width is not None and len(ev) and int(ev.x.max()) >= self.width:
+            i = int(np.argmax(ev.x >= self.width))
+            raise InputError(
+                f"event {seen + i} has x={int(ev.x[i])} outside the {self.width}x{self.height} sensor", self.path
+            )
+        if self.height is not None and len(ev) and int(ev.y.max()) >= self.height:
+            i = int(np.argmax(ev.y >= self.height))
+            raise InputError(
+                f"event {seen + i} has y={int(ev.y[i])} outside the {self.width}x{self.height} sensor", self.path
+            )
+        if not self.check_order:
+            return
+        d = np.diff(ev.t)
+        bad = None
+        if last_t is not None and int(ev.t[0]) < last_t:
+            bad = 0
+        elif len(d) and int(d.min()) < 0:
+            bad = int(np.argmax(d < 0)) + 1
+        if bad is not None:
+            prev = last_t if bad == 0 else int(ev.t[bad - 1])
+            raise InputError(
+                f"timestamps decrease at event {seen + bad} ({prev} us -> {int(ev.t[bad])} us); "
+                "'asyncevgs events convert --sort' writes a sorted copy",
+                self.path,
+            )
+
+    def chunks(self, n: int | None = None, dt_us: int | None = None, t0: int | None = None, t1: int | None = None) -> Iterator[Events]:
+        """Iterate events in batches of exactly ``n`` events (last one shorter) or in consecutive
+        windows of ``dt_us`` microseconds aligned at ``t0`` (default: first event), optionally limited to
+        ``[t0, t1)``. With neither ``n`` nor ``dt_us``, batches are the decoder's natural size."""
+        if n is not None and dt_us is not None:
+            raise InputError("chunks(): give n or dt_us, not both")
+        if n is not None and n <= 0 or dt_us is not None and dt_us <= 0:
+            raise InputError("chunks(): n and dt_us must be positive")
+        src = self._bounded(t0, t1)
+        if n is not None:
+            yield from _rechunk_by_count(src, n)
+        elif dt_us is not None:
+            yield from _rechunk_by_time(src, dt_us, t0, t1)
+        else:
+            yield from src
+
+    def _bounded(self, t0: int | None, t1: int | None) -> Iterator[Events]:
+        for ev in self._checked(t0):
+            if t0 is not None and int(ev.t[-1]) < t0:
+                continue
+            lo = 0 if t0 is None or int(ev.t[0]) >= t0 else int(np.searchsorted(ev.t, t0))
+            if t1 is not None and int(ev.t[-1]) >= t1:
+                hi = int(np.searchsorted(ev.t, t1))
+                if hi > lo:
+                    yield ev[lo:hi]
+                return  # sorted stream: nothing later can fall inside the window
+            yield ev[lo:] if lo else ev
+
+    def time_slice(self, t0: int, t1: int) -> Events:
+        """All events with ``t0 <= t < t1``; stops decoding after ``t1`` (sorted streams)."""
+        return Events.concatenate(list(self.chunks(t0=t0, t1=t1)))
+
+    def load(self) -> Events:
+        """The whole file in memory (for small files)."""
+        return Events.concatenate(list(self._checked()))
+
+    def triggers(self) -> Triggers:
+        """External triggers seen during the last full pass (runs one if needed)."""
+        if not self._scanned:
+            for _ in self._checked():
+                pass
+        return Triggers.concatenate(self._triggers)
+
+    def __enter__(self) -> EventReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Release file handles (formats that keep one open override this)."""
+
+
+def _rechunk_by_count(src: Iterator[Events], n: int) -> Iterator[Events]:
+    buf: list[Events] = []
+    have = 0
+    for ev in src:
+        buf.append(ev)
+        have += len(ev)
+        while have >= n:
+            cat = Events.concatenate(buf)
+            yield cat[:n]
+            rest = cat[n:]
+            buf, have = ([rest] if len(rest) else []), len(rest)
+    if have:
+        yield Events.concatenate(buf)
+
+
+def _rechunk_by_time(src: Iterator[Events], dt_us: int, t0: int | None, t1: int | None) -> Iterator[Events]:
+    """Consecutive windows [start + k dt, start + (k+1) dt); empty windows are yielded as empty batches."""
+    buf: list[Events] = []
+    start = t0
+    for ev in src:
+        if start is None:
+            start = int(ev.t[0])
+        buf.append(ev)
+        while int(ev.t[-1]) >= start + dt_us:
+            cat = Events.concatenate(buf)
+            k = int(np.searchsorted(cat.t, start + dt_us))
+            yield cat[:k]
+            buf = [cat[k:]]
+            start += dt_us
+    if start is not None:
+        cat = Events.concatenate(buf)
+        if t1 is not None:
+            while start < t1:
+                k = int(np.searchsorted(cat.t, min(start + dt_us, t1)))
+                yield cat[:k]
+                cat = cat[k:]
+                start += dt_us
+        elif len(cat):
+            yield cat

@@ -1,0 +1,163 @@
+"""HDF5 event files: DSEC's layout (read) and our own layout (read and write).
+
+Our layout (``attrs["asyncevgs_format"] == "events"``, version 1)::
+
+    /events/x  uint16 [N]      /events/y  uint16 [N]
+    /events/t  int64  [N]  absolute microseconds in the event clock
+    /events/p  int8   [N]  +1 / -1
+    /events/ms_to_idx uint64 [M]  index of the first event with t >= t_origin_us + 1000 k
+    /triggers/{t int64, value int8, id int8}   (optional)
+    root attrs: asyncevgs_format="events", version=1, width, height, t_origin_us
+
+DSEC (``events/{x,y,t,p}`` with ``t`` relative to the scalar ``t_offset``, ``p`` 0/1, ``ms_to_idx``
+at the root): sensor size is not stored; DSEC's event cameras are 640x480, assumed unless given.
+Compressed DSEC files use Blosc, which ``hdf5plugin`` registers on import.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from asyncevgs.errors import InputError
+from asyncevgs.events.base import EventReader, Events, Triggers
+
+CHUNK = 1 << 20  # events per read batch and per HDF5 chunk
+DSEC_SIZE = (640, 480)
+
+
+def _h5():
+    import h5py
+    import hdf5plugin  # noqa: F401  (registers Blosc & co. for DSEC files)
+
+    return h5py
+
+
+class H5Reader(EventReader):
+    """Reader for our HDF5 layout and DSEC's; time slices use ``ms_to_idx`` to seek."""
+
+    def __init__(self, path: str | Path, width: int | None = None, height: int | None = None):
+        super().__init__(path, width, height)
+        h5py = _h5()
+        try:
+            self._f = h5py.File(self.path, "r")
+        except OSError as e:
+            raise InputError(f"not a readable HDF5 file ({e})", self.path) from None
+        f = self._f
+        if "events" not in f or not all(k in f["events"] for k in "xytp"):
+            self.close()
+            raise InputError("HDF5 file has no events/x, events/y, events/t, events/p datasets", self.path)
+        ev = f["events"]
+        n = {k: ev[k].shape[0] for k in "xytp"}
+        if len(set(n.values())) != 1:
+            self.close()
+            raise InputError(f"events datasets differ in length: {n}", self.path)
+        self.count = n["t"]
+        if f.attrs.get("asyncevgs_format") == "events":
+            self.format = "h5"
+            self._t_offset = 0
+            self._ms = ev["ms_to_idx"] if "ms_to_idx" in ev else None
+            self._t_origin = int(f.attrs.get("t_origin_us", 0))
+            if self.width is None:
+                self.width, self.height = int(f.attrs["width"]), int(f.attrs["height"])
+        else:
+            self.format = "dsec-h5"
+            self._t_offset = int(f["t_offset"][()]) if "t_offset" in f else 0
+            self._ms = f["ms_to_idx"] if "ms_to_idx" in f else None
+            self._t_origin = self._t_offset
+            if self.width is None:
+                self.width, self.height = DSEC_SIZE
+
+    def close(self) -> None:
+        f = getattr(self, "_f", None)
+        if f is not None:
+            f.close()
+            self._f = None
+
+    def _start_index(self, t_start: int | None) -> int:
+        if t_start is None or self._ms is None or len(self._ms) == 0:
+            return 0
+        k = (t_start - self._t_origin) // 1000
+        if k <= 0:
+            return 0
+        k = min(int(k), len(self._ms) - 1)
+        return int(self._ms[k])
+
+    def _iter_raw(self, t_start: int | None = None) -> Iterator[tuple[Events, Triggers]]:
+        if self._f is None:
+            raise InputError("reader is closed", self.path)
+        ev = self._f["events"]
+        dsec = self.format == "dsec-h5"
+        start = self._start_index(t_start)
+        try:
+            for i in range(start, self.count, CHUNK):
+                j = min(i + CHUNK, self.count)
+                t = ev["t"][i:j].astype(np.int64) + self._t_offset
+                p = ev["p"][i:j]
+                p = np.where(p > 0, 1, -1).astype(np.int8) if dsec or p.dtype != np.int8 else p
+                yield Events(ev["x"][i:j], ev["y"][i:j], t, p), Triggers()
+            if "triggers" in self._f and start == 0:
+                tr = self._f["triggers"]
+                yield Events.empty(), Triggers(tr["t"][:], tr["value"][:], tr["id"][:])
+        except OSError as e:  # truncated or corrupt chunk
+            raise InputError(f"HDF5 read failed: {e}", self.path) from None
+
+
+class H5Writer:
+    """Streaming writer of our HDF5 layout; use as a context manager, ``append`` sorted batches."""
+
+    def __init__(self, path: str | Path, width: int, height: int, t_origin_us: int | None = None):
+        h5py = _h5()
+        self.path = Path(path)
+        self.width, self.height = int(width), int(height)
+        self._f = h5py.File(self.path, "w")
+        self._f.attrs.update(asyncevgs_format="events", version=1, width=self.width, height=self.height)
+        g = self._f.create_group("events")
+        self._ds = {
+            k: g.create_dataset(k, shape=(0,), maxshape=(None,), dtype=dt, chunks=(CHUNK,))
+            for k, dt in (("x", "u2"), ("y", "u2"), ("t", "i8"), ("p", "i1"))
+        }
+        self._n = 0
+        self._origin = t_origin_us
+        self._ms: list[np.ndarray] = []
+        self._ms_next = 0  # next millisecond index to fill
+        self._last_t: int | None = None
+        self._triggers: list[Triggers] = []
+
+    def append(self, ev: Events, triggers: Triggers | None = None) -> None:
+        if triggers is not None and len(triggers):
+            self._triggers.append(triggers)
+        if len(ev) == 0:
+            return
+        if self._origin is None:
+            self._origin = int(ev.t[0]) // 1000 * 1000
+        if self._last_t is not None and int(ev.t[0]) < self._last_t or len(ev) > 1 and int(np.diff(ev.t).min()) < 0:
+            raise InputError("events must be appended in time order", self.path)
+        n0, n1 = self._n, self._n + len(ev)
+        for k in "xytp":
+            self._ds[k].resize((n1,))
+            self._ds[k][n0:n1] = getattr(ev, k)
+        # ms_to_idx[k] = first index with t >= origin + 1000 k, for every k up to this batch's last ms
+        last_ms = (int(ev.t[-1]) - self._origin) // 1000
+        if last_ms >= self._ms_next:
+            ks = np.arange(self._ms_next, last_ms + 1, dtype=np.int64)
+            self._ms.append(n0 + np.searchsorted(ev.t, self._origin + 1000 * ks, side="left").astype(np.uint64))
+            self._ms_next = last_ms + 1
+        self._n = n1
+        self._last_t = int(ev.t[-1])
+
+    def close(self) -> None:
+        if self._f is None:
+            return
+        ms = np.concatenate(self._ms + [np.array([self._n], np.uint64)]) if self._n else np.zeros(0, np.uint64)
+        self._f["events"].create_dataset("ms_to_idx", data=ms.astype(np.uint64))
+        self._f.attrs["t_origin_us"] = int(self._origin or 0)
+        if self._triggers:
+            tr = Triggers.concatenate(self._triggers)
+            order = np.argsort(tr.t, kind="stable")
+            g = self._f.create_group("triggers")
+            g["t"], g["value"], g["id"] = tr.t[order], tr.value[order], tr.id[order]
+        self._f.close()
+        self._f = None

@@ -1,0 +1,118 @@
+"""Streaming summaries and conversion of event files (bounded memory, any size)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from asyncevgs.errors import InputError
+from asyncevgs.events.base import Events, Triggers
+from asyncevgs.events.open import open_events
+from asyncevgs.events.writers import EventWriter, WriteFormat
+
+
+@dataclass
+class EventInfo:
+    """Summary of one event file. Sums are over CD events, exact Python ints."""
+
+    path: str
+    format: str
+    width: int | None
+    height: int | None
+    count: int
+    t_min_us: int | None
+    t_max_us: int | None
+    sum_t_us: int
+    sum_x: int
+    sum_y: int
+    n_on: int
+    n_triggers: int
+    duration_s: float
+    rate_mev_s: float  # million events per second of recording
+    on_fraction: float
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def event_info(path: str | Path, width: int | None = None, height: int | None = None, progress: bool = False) -> EventInfo:
+    """Scan ``path`` once and summarise it (validates order and coordinates on the way)."""
+    count = sum_t = sum_x = sum_y = n_on = 0
+    t_min = t_max = None
+    with open_events(path, width, height) as r:
+        bar = tqdm(total=_size(path), unit="B", unit_scale=True, desc="scan", disable=not progress, leave=False)
+        for ev in r.chunks():
+            count += len(ev)
+            sum_t += int(ev.t.sum())
+            sum_x += int(ev.x.sum(dtype=np.int64))
+            sum_y += int(ev.y.sum(dtype=np.int64))
+            n_on += int(np.count_nonzero(ev.p > 0))
+            t_min = int(ev.t[0]) if t_min is None else t_min
+            t_max = int(ev.t[-1])
+            bar.n = min(bar.total or 0, int(count * (bar.total or 0) / max(r.count or count, 1))) if r.count else bar.n
+            bar.update(0)
+        bar.close()
+        n_tr = len(r.triggers())
+        fmt, w, h = r.format, r.width, r.height
+    dur = (t_max - t_min) / 1e6 if count else 0.0
+    return EventInfo(
+        str(path), fmt, w, h, count, t_min, t_max, sum_t, sum_x, sum_y, n_on, n_tr, dur,
+        count / dur / 1e6 if dur > 0 else 0.0, n_on / count if count else 0.0,
+    )
+
+
+def _size(path: str | Path) -> int:
+    return Path(path).stat().st_size
+
+
+def convert_events(
+    src: str | Path,
+    dst: str | Path,
+    fmt: WriteFormat | None = None,
+    width: int | None = None,
+    height: int | None = None,
+    sort: bool = False,
+    progress: bool = False,
+) -> int:
+    """Copy ``src`` (any readable format) to ``dst`` (our HDF5 or EVT 3.0). Returns the event count.
+
+    ``sort=True`` repairs a stream whose timestamps decrease: it holds the whole stream in memory
+    (13 bytes per event) and sorts it stably by time. Without it the copy streams in bounded memory.
+    """
+    src, dst = Path(src), Path(dst)
+    if src.resolve() == dst.resolve():
+        raise InputError("output would overwrite the input", dst)
+    with open_events(src, width, height) as r:
+        if r.width is None or r.height is None:
+            raise InputError("sensor size unknown: give --width and --height", src)
+        n = 0
+        with EventWriter(dst, r.width, r.height, fmt) as w:
+            if sort:
+                r.check_order = False
+                ev = r.load()
+                order = np.argsort(ev.t, kind="stable")
+                ev = ev[order]
+                tr = r.triggers()
+                w.append(ev, _sorted(tr))
+                return len(ev)
+            bar = tqdm(unit="ev", unit_scale=True, desc="convert", disable=not progress, leave=False)
+            taken = 0
+            for ev in r.chunks():
+                new = r._triggers[taken:]  # triggers decoded with this batch
+                taken = len(r._triggers)
+                w.append(ev, _sorted(Triggers.concatenate(new)) if new else None)
+                n += len(ev)
+                bar.update(len(ev))
+            bar.close()
+            new = r._triggers[taken:]
+            if new:
+                w.append(Events.empty(), _sorted(Triggers.concatenate(new)))
+    return n
+
+
+def _sorted(tr: Triggers) -> Triggers:
+    o = np.argsort(tr.t, kind="stable")
+    return Triggers(tr.t[o], tr.value[o], tr.id[o])
