@@ -1,7 +1,9 @@
 """The ``asyncevgs`` command line: it only wires stages that live in the library.
 
-Each command group is a module exposing ``COMMAND``: a tyro-parsable type (one dataclass, or a Union
-of ``Annotated[..., tyro.conf.subcommand(name)]`` dataclasses) whose instances have ``run() -> int``.
+Each command group is a module exposing either ``COMMAND``, a tyro-parsable type (one dataclass, or a
+Union of ``Annotated[..., tyro.conf.subcommand(name)]`` dataclasses), or ``COMMANDS``, a dict from
+subcommand name to dataclass (for groups with a single subcommand, which a Union cannot express).
+Parsed instances have ``run() -> int``.
 Groups are imported lazily so that ``asyncevgs events info`` never pays for torch or numba.
 """
 
@@ -22,6 +24,10 @@ GROUPS: dict[str, tuple[str, str]] = {
     "e2v": ("asyncevgs.e2v.cli", "events to grayscale frames (run, train)"),
     "demo": ("asyncevgs.demo", "run the pipeline that exists so far on an embedded default scene"),
 }
+
+
+# plain --flag booleans (no --no-flag twins)
+_TYRO_CONFIG = (tyro.conf.FlagCreatePairsOff,)
 
 
 def _top_help() -> str:
@@ -61,7 +67,18 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         raise
     try:
-        cmd = tyro.cli(module.COMMAND, args=argv[1:], prog=f"asyncevgs {group}")
+        if hasattr(module, "COMMANDS"):
+            subs: dict = module.COMMANDS
+            if len(argv) < 2 or argv[1] not in subs:
+                asked = len(argv) >= 2 and argv[1] in ("-h", "--help")
+                out = sys.stdout if asked else sys.stderr
+                print(f"usage: asyncevgs {group} {{{','.join(subs)}}} [ARGS...]\n", file=out)
+                for n, c in subs.items():
+                    print(f"  {n:<10} {(c.__doc__ or '').strip().splitlines()[0]}", file=out)
+                return 0 if asked else 2
+            cmd = tyro.cli(subs[argv[1]], args=argv[2:], prog=f"asyncevgs {group} {argv[1]}", config=_TYRO_CONFIG)
+        else:
+            cmd = tyro.cli(module.COMMAND, args=argv[1:], prog=f"asyncevgs {group}", config=_TYRO_CONFIG)
         return int(cmd.run() or 0)
     except AsyncEvGSError as e:
         print(f"asyncevgs {group}: error: {e}", file=sys.stderr)
@@ -69,6 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"asyncevgs {group}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into head & co.
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -25,6 +25,8 @@ from asyncevgs.errors import InputError
 from asyncevgs.events.base import EventReader, Events, Triggers
 
 CHUNK = 1 << 20  # events per read batch and per HDF5 chunk
+# what h5py raises for damaged files, depending on where the damage is
+_H5_ERRORS = (OSError, RuntimeError, KeyError, ValueError, TypeError, IndexError)
 DSEC_SIZE = (640, 480)
 
 
@@ -43,16 +45,24 @@ class H5Reader(EventReader):
         h5py = _h5()
         try:
             self._f = h5py.File(self.path, "r")
-        except OSError as e:
+        except _H5_ERRORS as e:
             raise InputError(f"not a readable HDF5 file ({e})", self.path) from None
+        try:
+            self._read_layout()
+        except InputError:
+            self.close()
+            raise
+        except _H5_ERRORS as e:
+            self.close()
+            raise InputError(f"damaged HDF5 file ({type(e).__name__}: {e})", self.path) from None
+
+    def _read_layout(self) -> None:
         f = self._f
         if "events" not in f or not all(k in f["events"] for k in "xytp"):
-            self.close()
             raise InputError("HDF5 file has no events/x, events/y, events/t, events/p datasets", self.path)
         ev = f["events"]
         n = {k: ev[k].shape[0] for k in "xytp"}
         if len(set(n.values())) != 1:
-            self.close()
             raise InputError(f"events datasets differ in length: {n}", self.path)
         self.count = n["t"]
         if f.attrs.get("asyncevgs_format") == "events":
@@ -101,8 +111,8 @@ class H5Reader(EventReader):
             if "triggers" in self._f and start == 0:
                 tr = self._f["triggers"]
                 yield Events.empty(), Triggers(tr["t"][:], tr["value"][:], tr["id"][:])
-        except OSError as e:  # truncated or corrupt chunk
-            raise InputError(f"HDF5 read failed: {e}", self.path) from None
+        except _H5_ERRORS as e:  # truncated or corrupt chunk
+            raise InputError(f"HDF5 read failed ({type(e).__name__}: {e})", self.path) from None
 
 
 class H5Writer:

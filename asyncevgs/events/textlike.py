@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import zipfile
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -19,6 +20,8 @@ from asyncevgs.errors import InputError
 from asyncevgs.events.base import EventReader, Events, Triggers
 
 TEXT_BLOCK = 8 << 20  # bytes of text parsed per batch
+# what a damaged zip archive makes the standard library raise
+_ZIP_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, OSError, NotImplementedError, RuntimeError, ValueError)
 
 
 class TextReader(EventReader):
@@ -29,15 +32,18 @@ class TextReader(EventReader):
     def __init__(self, path: str | Path, width: int | None = None, height: int | None = None):
         super().__init__(path, width, height)
         self._zipped = zipfile.is_zipfile(self.path)
-        if self._zipped:
-            self.format = "txt-zip"
-            with zipfile.ZipFile(self.path) as z:
-                names = [n for n in z.namelist() if n.endswith(".txt")]
-            if len(names) != 1:
-                raise InputError(f"zip archive must hold exactly one .txt event file, it holds {len(names)}", self.path)
-            self._member = names[0]
-        with self._open() as f:
-            first = f.readline()
+        try:
+            if self._zipped:
+                self.format = "txt-zip"
+                with zipfile.ZipFile(self.path) as z:
+                    names = [n for n in z.namelist() if n.endswith(".txt")]
+                if len(names) != 1:
+                    raise InputError(f"zip archive must hold exactly one .txt event file, it holds {len(names)}", self.path)
+                self._member = names[0]
+            with self._open() as f:
+                first = f.readline()
+        except _ZIP_ERRORS as e:
+            raise InputError(f"damaged archive or unreadable text ({type(e).__name__}: {e})", self.path) from None
         if not first.strip():
             raise InputError("file is empty (expected a first line 'W H')", self.path)
         parts = first.split()
@@ -54,6 +60,12 @@ class TextReader(EventReader):
         return open(self.path, "rb")
 
     def _iter_raw(self, t_start: int | None = None) -> Iterator[tuple[Events, Triggers]]:
+        try:
+            yield from self._iter_text()
+        except _ZIP_ERRORS as e:
+            raise InputError(f"damaged archive or unreadable text ({type(e).__name__}: {e})", self.path) from None
+
+    def _iter_text(self) -> Iterator[tuple[Events, Triggers]]:
         seconds: bool | None = None
         offset = 0
         line_no = 1
@@ -101,7 +113,10 @@ def _parse(data: bytes) -> np.ndarray | None:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        vals = np.fromstring(data, dtype=np.float64, sep=" ")  # C parser, ~10x faster than loadtxt
+        try:
+            vals = np.fromstring(data, dtype=np.float64, sep=" ")  # C parser, ~10x faster than loadtxt
+        except ValueError:  # a token that is not a number
+            return None
     lines = data.count(b"\n") + (0 if data.endswith(b"\n") else 1)
     if vals.size != 4 * lines and vals.size != len(data.split()):  # fromstring stops at the first bad token
         return None

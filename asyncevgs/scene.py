@@ -1,0 +1,310 @@
+"""The scene folder contract (SPEC "Contracts"): reading and validating a capture.
+
+::
+
+    scene/
+      rgb/            blurred training frames; capture order = sorted file name
+      rgb_test/       sharp evaluation frames (optional)
+      events.<ext>    the raw event stream, any supported format
+      scene.json      sensor sizes, contrast threshold if known, format version, notes
+      gt/             synthetic only: cameras.json (every RGB, test and event time), sharp frames
+
+``scene.json`` (format_version 1)::
+
+    {"format_version": 1,
+     "rgb_camera":   {"width": W, "height": H, ...},
+     "event_camera": {"width": W, "height": H, "contrast_threshold": C or null, ...},
+     "notes": "...", ...}
+
+Extra keys are allowed everywhere. ``cameras.json`` is a list of frames (or ``{"frames": [...]}``)
+with ``name``, ``camera`` ("rgb" | "event"), ``width``, ``height``, ``K`` (3x3),
+``camera_from_world`` (4x4, OpenCV), optional ``file`` (relative to the scene folder) and, for event
+frames, ``t_us`` (event clock). ``check_scene`` reports every problem in one pass.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from asyncevgs.errors import InputError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+EVENT_SUFFIXES = (".raw", ".dat", ".h5", ".hdf5", ".txt", ".zip", ".npz", ".aedat4")
+SCENE_FORMAT_VERSION = 1
+
+
+@dataclass
+class Scene:
+    """A scene folder, as found on disk (paths absolute)."""
+
+    root: Path
+    rgb: list[Path]
+    rgb_test: list[Path]
+    events: Path | None
+    meta: dict[str, Any]
+    gt_cameras: list[dict[str, Any]] | None = None
+
+    @property
+    def event_size(self) -> tuple[int, int] | None:
+        cam = self.meta.get("event_camera") or {}
+        return (int(cam["width"]), int(cam["height"])) if "width" in cam and "height" in cam else None
+
+    @property
+    def contrast_threshold(self) -> float | None:
+        c = (self.meta.get("event_camera") or {}).get("contrast_threshold")
+        return None if c is None else float(c)
+
+
+def list_images(folder: Path) -> list[Path]:
+    """Image files of ``folder`` in capture order (sorted by name); [] if it does not exist."""
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def find_event_file(root: Path) -> list[Path]:
+    return sorted(p for p in root.glob("events.*") if p.is_file() and p.suffix.lower() in EVENT_SUFFIXES)
+
+
+def load_scene(root: str | Path) -> Scene:
+    """Read a scene folder; raises InputError on the first structural problem (see check_scene)."""
+    root = Path(root).resolve()
+    if not root.is_dir():
+        raise InputError("scene folder does not exist", root)
+    meta_path = root / "scene.json"
+    meta = _read_json(meta_path) if meta_path.exists() else {}
+    if not isinstance(meta, dict):
+        raise InputError("scene.json must hold a JSON object", meta_path)
+    rgb = list_images(root / "rgb")
+    if not rgb:
+        raise InputError("no RGB frames in rgb/", root)
+    ev = find_event_file(root)
+    if len(ev) > 1:
+        raise InputError(f"several event files: {[p.name for p in ev]}", root)
+    cams = None
+    cam_path = root / "gt" / "cameras.json"
+    if cam_path.exists():
+        cams = frames_of(_read_json(cam_path), cam_path)
+    return Scene(root, rgb, list_images(root / "rgb_test"), ev[0] if ev else None, meta, cams)
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read ({e})", path) from None
+    except json.JSONDecodeError as e:
+        raise InputError(f"invalid JSON at line {e.lineno} column {e.colno}: {e.msg}", path, e.pos) from None
+
+
+def frames_of(obj: Any, path: Path) -> list[dict[str, Any]]:
+    """The frame list of a cameras.json object (a list, or ``{"frames": [...]}``)."""
+    if isinstance(obj, dict) and isinstance(obj.get("frames"), list):
+        obj = obj["frames"]
+    if not isinstance(obj, list):
+        raise InputError('cameras.json must be a list of frames or {"frames": [...]}', path)
+    return obj
+
+
+def validate_cameras(frames: list[Any], root: Path, where: str = "cameras.json") -> list[str]:
+    """Every schema problem of a cameras.json frame list, as messages (empty when valid)."""
+    problems: list[str] = []
+    names: set[str] = set()
+    root = root.resolve()
+    for i, f in enumerate(frames):
+        tag = f"{where}[{i}]"
+        if not isinstance(f, dict):
+            problems.append(f"{tag}: not an object")
+            continue
+        name = f.get("name")
+        if not isinstance(name, str) or not name:
+            problems.append(f"{tag}: 'name' missing or not a string")
+        else:
+            tag = f"{where}[{i}] ({name})"
+            if name in names:
+                problems.append(f"{tag}: duplicate name")
+            names.add(name)
+        cam = f.get("camera")
+        if cam not in ("rgb", "event"):
+            problems.append(f"{tag}: 'camera' must be \"rgb\" or \"event\", got {cam!r}")
+        for k in ("width", "height"):
+            v = f.get(k)
+            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+                problems.append(f"{tag}: '{k}' must be a positive integer, got {v!r}")
+        K = _matrix(f.get("K"), 3)
+        if K is None:
+            problems.append(f"{tag}: 'K' must be a 3x3 matrix of finite numbers")
+        elif not (K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0, 0, 1]) and K[1, 0] == 0):
+            problems.append(f"{tag}: 'K' is not a pinhole intrinsic matrix (fx, fy > 0, last row 0 0 1)")
+        T = _matrix(f.get("camera_from_world"), 4)
+        if T is None:
+            problems.append(f"{tag}: 'camera_from_world' must be a 4x4 matrix of finite numbers")
+        else:
+            R = T[:3, :3]
+            if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-9):
+                problems.append(f"{tag}: 'camera_from_world' last row must be 0 0 0 1")
+            elif not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+                problems.append(f"{tag}: 'camera_from_world' rotation is not orthonormal with det +1")
+        if cam == "event":
+            t = f.get("t_us")
+            if not isinstance(t, int) or isinstance(t, bool):
+                problems.append(f"{tag}: event-camera frames need an integer 't_us', got {t!r}")
+        if "file" in f:
+            p = f["file"]
+            if not isinstance(p, str) or not p:
+                problems.append(f"{tag}: 'file' must be a relative path string")
+            elif Path(p).is_absolute():
+                problems.append(f"{tag}: 'file' {p!r} is absolute; paths are relative to the scene folder")
+            else:
+                full = (root / p).resolve()
+                if not full.is_relative_to(root):
+                    problems.append(f"{tag}: 'file' {p!r} escapes the scene folder")
+                elif not full.is_file():
+                    problems.append(f"{tag}: 'file' {p!r} does not exist")
+    return problems
+
+
+def _matrix(v: Any, n: int) -> np.ndarray | None:
+    try:
+        m = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    if m.shape != (n, n) or not np.isfinite(m).all():
+        return None
+    return m
+
+
+@dataclass
+class SceneReport:
+    """What ``check_scene`` found: a listing (for people) and every problem (empty = valid)."""
+
+    root: str
+    listing: list[str] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+    summary: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def _image_sizes(files: list[Path], root: Path, problems: list[str]) -> dict[tuple[int, int], int]:
+    from PIL import Image
+
+    sizes: dict[tuple[int, int], int] = {}
+    for p in files:
+        try:
+            with Image.open(p) as im:
+                im.load()  # decode fully: a truncated PNG opens fine and fails here
+                sizes[im.size] = sizes.get(im.size, 0) + 1
+        except Exception as e:  # PIL raises many types for bad files
+            problems.append(f"{p.relative_to(root)}: unreadable image ({type(e).__name__}: {e})")
+    return sizes
+
+
+def check_scene(root: str | Path, scan_events: bool = True) -> SceneReport:
+    """Validate a scene folder, collecting every problem instead of stopping at the first."""
+    root = Path(root)
+    rep = SceneReport(str(root))
+    P, L = rep.problems, rep.listing
+    if not root.is_dir():
+        P.append(f"{root}: scene folder does not exist")
+        return rep
+    root = root.resolve()
+
+    meta: dict[str, Any] = {}
+    mp = root / "scene.json"
+    if not mp.exists():
+        P.append("scene.json: missing")
+    else:
+        try:
+            obj = _read_json(mp)
+            if isinstance(obj, dict):
+                meta = obj
+            else:
+                P.append("scene.json: must hold a JSON object")
+        except InputError as e:
+            P.append(str(e))
+    if meta:
+        v = meta.get("format_version")
+        if v != SCENE_FORMAT_VERSION:
+            P.append(f"scene.json: format_version is {v!r}, this build reads {SCENE_FORMAT_VERSION}")
+        for cam in ("rgb_camera", "event_camera"):
+            c = meta.get(cam)
+            if not isinstance(c, dict):
+                P.append(f"scene.json: '{cam}' missing or not an object")
+                continue
+            for k in ("width", "height"):
+                if not isinstance(c.get(k), int) or c[k] <= 0:
+                    P.append(f"scene.json: '{cam}.{k}' must be a positive integer, got {c.get(k)!r}")
+        ct = (meta.get("event_camera") or {}).get("contrast_threshold") if isinstance(meta.get("event_camera"), dict) else None
+        if ct is not None and (not isinstance(ct, (int, float)) or not 0 < ct < 5):
+            P.append(f"scene.json: 'event_camera.contrast_threshold' must be a positive number or null, got {ct!r}")
+        L.append(f"scene.json: format_version {v}")
+
+    for sub, required in (("rgb", True), ("rgb_test", False)):
+        files = list_images(root / sub)
+        if not files:
+            if required:
+                P.append(f"{sub}/: missing or holds no images")
+            continue
+        sizes = _image_sizes(files, root, P)
+        desc = ", ".join(f"{w}x{h} ({n})" for (w, h), n in sizes.items())
+        L.append(f"{sub}/: {len(files)} frames, {desc}")
+        rep.summary[sub] = {"frames": len(files), "sizes": [list(s) for s in sizes]}
+        if len(sizes) > 1:
+            P.append(f"{sub}/: mixed frame sizes {desc}")
+        rc = meta.get("rgb_camera") if isinstance(meta.get("rgb_camera"), dict) else None
+        if rc and len(sizes) == 1 and (rc.get("width"), rc.get("height")) != next(iter(sizes)):
+            w, h = next(iter(sizes))
+            P.append(f"{sub}/: frames are {w}x{h} but scene.json says rgb_camera {rc.get('width')}x{rc.get('height')}")
+
+    evs = find_event_file(root)
+    if not evs:
+        P.append("events.<ext>: no event file at the scene root")
+    elif len(evs) > 1:
+        P.append(f"events.<ext>: several event files {[p.name for p in evs]}; keep one")
+    else:
+        ev = evs[0]
+        ec = meta.get("event_camera") if isinstance(meta.get("event_camera"), dict) else {}
+        try:
+            if scan_events:
+                from asyncevgs.events.stats import event_info
+
+                info = event_info(ev, ec.get("width") if "width" in ec else None, ec.get("height") if "height" in ec else None)
+                rep.summary["events"] = info.to_json()
+                L.append(
+                    f"{ev.name}: {info.format}, {info.width}x{info.height}, {info.count:,} events, "
+                    f"{info.t_min_us}..{info.t_max_us} us, {info.n_triggers} triggers"
+                )
+                if info.count == 0:
+                    P.append(f"{ev.name}: holds no events")
+            else:
+                from asyncevgs.events.open import open_events
+
+                with open_events(ev) as r:
+                    L.append(f"{ev.name}: {r.format}, {r.width}x{r.height} (not scanned)")
+                    info = None
+            if ec and scan_events and info is not None and info.width is not None and (info.width, info.height) != (ec.get("width"), ec.get("height")):
+                P.append(f"{ev.name}: sensor {info.width}x{info.height} but scene.json says event_camera {ec.get('width')}x{ec.get('height')}")
+        except InputError as e:
+            P.append(str(e).replace(str(root) + "/", ""))
+
+    cp = root / "gt" / "cameras.json"
+    if cp.exists():
+        try:
+            frames = frames_of(_read_json(cp), cp)
+            P.extend(validate_cameras(frames, root, "gt/cameras.json"))
+            n = {c: sum(1 for f in frames if isinstance(f, dict) and f.get("camera") == c) for c in ("rgb", "event")}
+            L.append(f"gt/cameras.json: {len(frames)} frames ({n['rgb']} rgb, {n['event']} event)")
+            rep.summary["gt_cameras"] = n
+        except InputError as e:
+            P.append(str(e).replace(str(root) + "/", ""))
+    elif (root / "gt").is_dir():
+        P.append("gt/: present but has no cameras.json")
+    return rep
