@@ -273,10 +273,16 @@ def check_scene(root: str | Path, scan_events: bool = True) -> SceneReport:
         ev = evs[0]
         ec = meta.get("event_camera") if isinstance(meta.get("event_camera"), dict) else {}
         try:
+            from asyncevgs.events.open import open_events
+
+            with open_events(ev) as r:
+                knows_size = r.width is not None
+            # the file's own size wins; scene.json supplies it only for files that do not state one
+            ow, oh = (None, None) if knows_size else (ec.get("width"), ec.get("height"))
             if scan_events:
                 from asyncevgs.events.stats import event_info
 
-                info = event_info(ev, ec.get("width") if "width" in ec else None, ec.get("height") if "height" in ec else None)
+                info = event_info(ev, ow, oh)
                 rep.summary["events"] = info.to_json()
                 L.append(
                     f"{ev.name}: {info.format}, {info.width}x{info.height}, {info.count:,} events, "
@@ -285,9 +291,7 @@ def check_scene(root: str | Path, scan_events: bool = True) -> SceneReport:
                 if info.count == 0:
                     P.append(f"{ev.name}: holds no events")
             else:
-                from asyncevgs.events.open import open_events
-
-                with open_events(ev) as r:
+                with open_events(ev, ow, oh) as r:
                     L.append(f"{ev.name}: {r.format}, {r.width}x{r.height} (not scanned)")
                     info = None
             if ec and scan_events and info is not None and info.width is not None and (info.width, info.height) != (ec.get("width"), ec.get("height")):

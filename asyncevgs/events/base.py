@@ -128,31 +128,23 @@ class EventReader(abc.ABC):
         self._scanned = t_start is None
 
     def _validate(self, ev: Events, seen: int, last_t: int | None) -> None:
-        if self.width is not None and len(ev) and int(ev.x.max()) >= self.width:
-            i = int(np.argmax(ev.x >= self.width))
-            raise InputError(
-                f"event {seen + i} has x={int(ev.x[i])} outside the {self.width}x{self.height} sensor", self.path
-            )
-        if self.height is not None and len(ev) and int(ev.y.max()) >= self.height:
-            i = int(np.argmax(ev.y >= self.height))
-            raise InputError(
-                f"event {seen + i} has y={int(ev.y[i])} outside the {self.width}x{self.height} sensor", self.path
-            )
-        if not self.check_order:
+        from asyncevgs.events._check import BAD_ORDER, BAD_X, OK, first_violation
+
+        kind, i = first_violation(
+            ev.x, ev.y, ev.t, self.width or 0, self.height or 0,
+            -(1 << 62) if last_t is None else last_t, self.check_order,
+        )
+        if kind == OK:
             return
-        d = np.diff(ev.t)
-        bad = None
-        if last_t is not None and int(ev.t[0]) < last_t:
-            bad = 0
-        elif len(d) and int(d.min()) < 0:
-            bad = int(np.argmax(d < 0)) + 1
-        if bad is not None:
-            prev = last_t if bad == 0 else int(ev.t[bad - 1])
+        if kind == BAD_ORDER:
+            prev = last_t if i == 0 else int(ev.t[i - 1])
             raise InputError(
-                f"timestamps decrease at event {seen + bad} ({prev} us -> {int(ev.t[bad])} us); "
+                f"timestamps decrease at event {seen + i} ({prev} us -> {int(ev.t[i])} us); "
                 "'asyncevgs events convert --sort' writes a sorted copy",
                 self.path,
             )
+        axis, val = ("x", int(ev.x[i])) if kind == BAD_X else ("y", int(ev.y[i]))
+        raise InputError(f"event {seen + i} has {axis}={val} outside the {self.width}x{self.height} sensor", self.path)
 
     def chunks(self, n: int | None = None, dt_us: int | None = None, t0: int | None = None, t1: int | None = None) -> Iterator[Events]:
         """Iterate events in batches of exactly ``n`` events (last one shorter) or in consecutive

@@ -28,24 +28,10 @@ def new_state() -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def _count(words):
-    n = 0
-    for i in range(words.shape[0]):
-        w = np.int64(words[i])
-        typ = w >> 12
-        if typ == 2:
-            n += 1
-        elif typ == 4:
-            v = w & 0xFFF
-            while v:
-                v &= v - 1
-                n += 1
-        elif typ == 5:
-            v = w & 0xFF
-            while v:
-                v &= v - 1
-                n += 1
-    return n
+def _grow(a, k, need):
+    out = np.empty(max(2 * a.shape[0], k + need), a.dtype)
+    out[:k] = a[:k]
+    return out
 
 
 @numba.njit(cache=True, nogil=True)
@@ -55,18 +41,16 @@ def decode_evt3_words(words, state):
     ``bad_index`` is the index of the first reserved-type word (decoding stops there), or -1.
     Events before the first TIME_HIGH word get time from TIME_LOW alone, as sensors start that way.
     """
-    n = _count(words)
-    x = np.empty(n, np.uint16)
-    y = np.empty(n, np.uint16)
-    t = np.empty(n, np.int64)
-    p = np.empty(n, np.int8)
-    m = 0
-    for i in range(words.shape[0]):
-        if (np.int64(words[i]) >> 12) == 0xA:
-            m += 1
-    tt = np.empty(m, np.int64)
-    tv = np.empty(m, np.int8)
-    tid = np.empty(m, np.int8)
+    # one pass: sized for one event per word, grown in the rare case that vectors overflow it
+    cap = words.shape[0] + 16
+    x = np.empty(cap, np.uint16)
+    y = np.empty(cap, np.uint16)
+    t = np.empty(cap, np.int64)
+    p = np.empty(cap, np.int8)
+    tcap = 16
+    tt = np.empty(tcap, np.int64)
+    tv = np.empty(tcap, np.int8)
+    tid = np.empty(tcap, np.int8)
     th = state[0]
     loops = state[1]
     tl = state[2]
@@ -94,6 +78,11 @@ def decode_evt3_words(words, state):
         elif typ == 0x4 or typ == 0x5:
             nb = 12 if typ == 0x4 else 8
             v = w & ((1 << nb) - 1)
+            if k + nb > x.shape[0]:
+                x = _grow(x, k, nb)
+                y = _grow(y, k, nb)
+                t = _grow(t, k, nb)
+                p = _grow(p, k, nb)
             b = 0
             while v:
                 if v & 1:
@@ -114,6 +103,10 @@ def decode_evt3_words(words, state):
             th = nth
             base_t = (th + loops * PERIOD_TH) << 12
         elif typ == 0xA:
+            if j >= tt.shape[0]:
+                tt = _grow(tt, j, 1)
+                tv = _grow(tv, j, 1)
+                tid = _grow(tid, j, 1)
             tt[j] = base_t | tl
             tv[j] = w & 1
             tid[j] = (w >> 8) & 0xF

@@ -221,18 +221,27 @@ def _decode_evt2(words, state):
     return x[:k], y[:k], t[:k], p[:k], tt[:m], tv[:m], tid[:m], bad
 
 
+# index of the set bit of a power of two below 2^32, via a de Bruijn sequence
+_DEBRUIJN = np.array([0, 1, 28, 2, 29, 14, 24, 3, 30, 22, 20, 15, 25, 17, 4, 8,
+                      31, 27, 13, 23, 21, 19, 16, 7, 26, 12, 18, 6, 11, 5, 10, 9], np.int64)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _popcount32(v):
+    v = v - ((v >> 1) & 0x55555555)
+    v = (v & 0x33333333) + ((v >> 2) & 0x33333333)
+    return (((v + (v >> 4)) & 0x0F0F0F0F) * 0x01010101 & 0xFFFFFFFF) >> 24
+
+
 @numba.njit(cache=True, nogil=True)
 def _decode_evt21(words, state):
     n = words.shape[0]
     cap = 0
-    for i in range(n):  # exact output size: popcount of valid masks of CD words
-        w = words[i]
-        typ = np.int64(w >> np.uint64(60))
+    for i in range(n):  # exact output size: popcount of the valid masks of CD words
+        w = np.int64(words[i])
+        typ = (w >> 60) & 0xF
         if typ == 0 or typ == 1:
-            v = np.uint64(w & np.uint64(0xFFFFFFFF))
-            while v:
-                v &= v - np.uint64(1)
-                cap += 1
+            cap += _popcount32(w & 0xFFFFFFFF)
     x = np.empty(cap, np.uint16)
     y = np.empty(cap, np.uint16)
     t = np.empty(cap, np.int64)
@@ -254,16 +263,14 @@ def _decode_evt21(words, state):
             yy = hi & 0x7FF
             pol = 1 if typ == 1 else -1
             v = np.int64(w & np.uint64(0xFFFFFFFF))
-            j = 0
             while v:
-                if v & 1:
-                    x[k] = bx + j
-                    y[k] = yy
-                    t[k] = ts
-                    p[k] = pol
-                    k += 1
-                v >>= 1
-                j += 1
+                low = v & -v
+                x[k] = bx + _DEBRUIJN[((low * 0x077CB531) >> 27) & 31]
+                y[k] = yy
+                t[k] = ts
+                p[k] = pol
+                k += 1
+                v ^= low
         elif typ == 0x8:
             nth = (hi & 0xFFFFFFF) << 6
             if nth + (1 << 33) < (th & ((1 << 34) - 1)):
@@ -325,28 +332,36 @@ class DatReader(EventReader):
         self._fields = fields
 
     def _iter_raw(self, t_start: int | None = None) -> Iterator[tuple[Events, Triggers]]:
-        dt = np.dtype([("t", "<u4"), ("d", "<u4")])
         per = BATCH_BYTES // 8
-        wraps = 0
-        last = 0
+        state = np.zeros(2, np.int64)  # [last 32-bit time, wraps]
         with open(self.path, "rb") as f:
             f.seek(self._start)
             while True:
-                rec = np.fromfile(f, dtype=dt, count=per)
-                if len(rec) == 0:
+                raw = np.fromfile(f, dtype="<u4", count=2 * per)
+                if len(raw) == 0:
                     return
-                t32 = rec["t"].astype(np.int64)
-                # 32-bit microseconds wrap after 71 minutes
-                back = np.flatnonzero(np.diff(t32, prepend=last) < -(1 << 31))
-                t = t32 + (wraps << 32)
-                if len(back):
-                    steps = np.zeros(len(t32), np.int64)
-                    steps[back] = 1
-                    t += np.cumsum(steps) << 32
-                    wraps += len(back)
-                last = int(t32[-1])
-                d = rec["d"]
-                yield (
-                    Events(d & 0x3FFF, (d >> 14) & 0x3FFF, t, np.where((d >> 28) & 1, 1, -1)),
-                    Triggers(),
-                )
+                yield Events(*_decode_dat(raw, state)), Triggers()
+
+
+@numba.njit(cache=True, nogil=True)
+def _decode_dat(raw, state):
+    n = raw.shape[0] // 2
+    x = np.empty(n, np.uint16)
+    y = np.empty(n, np.uint16)
+    t = np.empty(n, np.int64)
+    p = np.empty(n, np.int8)
+    last = state[0]
+    wraps = state[1]
+    for i in range(n):
+        tt = np.int64(raw[2 * i])
+        d = np.int64(raw[2 * i + 1])
+        if tt + (1 << 31) < last:  # 32-bit microseconds wrap after 71 minutes
+            wraps += 1
+        last = tt
+        t[i] = tt + (wraps << 32)
+        x[i] = d & 0x3FFF
+        y[i] = (d >> 14) & 0x3FFF
+        p[i] = 1 if (d >> 28) & 1 else -1
+    state[0] = last
+    state[1] = wraps
+    return x, y, t, p

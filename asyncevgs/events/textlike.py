@@ -1,7 +1,8 @@
 """Small or interchange formats: rpg text (plain or zipped), .npz, AEDAT4.
 
 rpg text: first line ``W H`` (sensor size), then one event per line ``t x y p``; ``t`` in seconds when
-the column has a decimal point (as in the rpg datasets), else integer microseconds; ``p`` 0/1 or -1/+1.
+the first line's time has a decimal point (as in the rpg datasets), else integer microseconds; ``p``
+0/1 or -1/+1. Parsed by a numba kernel into exact integer microseconds.
 .npz: arrays ``x, y, t, p`` (``t`` in microseconds), optional scalars ``width, height``.
 AEDAT4 (iniVation): decoded by the ``aedat`` package; the sensor size comes from the stream info.
 """
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from asyncevgs.errors import InputError
+from asyncevgs.events._text import parse_lines
 from asyncevgs.events.base import EventReader, Events, Triggers
 
 TEXT_BLOCK = 8 << 20  # bytes of text parsed per batch
@@ -90,55 +92,14 @@ class TextReader(EventReader):
                 if seconds is None:
                     head = data[: data.find(b"\n")] if b"\n" in data else data
                     seconds = b"." in head.split()[0] if head.split() else False
-                vals = _parse(data)
-                if vals is None or vals.size % 4:
-                    bad = _first_bad_line(data)
+                x, y, t, p, n, bad = parse_lines(np.frombuffer(data, np.uint8), seconds)
+                if bad >= 0:
                     raise InputError(f"line {line_no + bad}: expected 't x y p' (4 numbers)", self.path, offset)
-                vals = vals.reshape(-1, 4)
-                t = np.rint(vals[:, 0] * 1e6).astype(np.int64) if seconds else vals[:, 0].astype(np.int64)
-                xs, ys = vals[:, 1], vals[:, 2]
-                if len(vals) and (xs.min() < 0 or ys.min() < 0 or xs.max() > 65535 or ys.max() > 65535):
-                    raise InputError("negative or too large pixel coordinate", self.path, offset)
-                p = np.where(vals[:, 3] > 0, 1, -1).astype(np.int8)
                 offset += len(data)
                 line_no += data.count(b"\n")
-                yield Events(xs.astype(np.uint16), ys.astype(np.uint16), t, p), Triggers()
+                yield Events(x, y, t, p), Triggers()
                 if not block:
                     return
-
-
-def _parse(data: bytes) -> np.ndarray | None:
-    """Whitespace-separated numbers -> float64 [K], or None when a token is not a number."""
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        try:
-            vals = np.fromstring(data, dtype=np.float64, sep=" ")  # C parser, ~10x faster than loadtxt
-        except ValueError:  # a token that is not a number
-            return None
-    lines = data.count(b"\n") + (0 if data.endswith(b"\n") else 1)
-    if vals.size != 4 * lines and vals.size != len(data.split()):  # fromstring stops at the first bad token
-        return None
-    if not np.isfinite(vals).all():
-        return None
-    return vals
-
-
-def _first_bad_line(data: bytes) -> int:
-    for i, line in enumerate(data.split(b"\n")):
-        parts = line.split()
-        if parts and (len(parts) != 4 or not all(_is_number(p) for p in parts)):
-            return i
-    return 0
-
-
-def _is_number(tok: bytes) -> bool:
-    try:
-        float(tok)
-        return True
-    except ValueError:
-        return False
 
 
 class NpzReader(EventReader):
