@@ -101,11 +101,15 @@ def evt3_pkg_rate(path: Path, repeat: int = 3) -> float | None:
 
 
 def streaming_peak_mb(path: Path) -> float:
+    """Peak resident memory of a fresh process streaming ``path`` through ``event_info``.
+
+    Read from VmHWM: ru_maxrss would include the forked parent's memory (Linux keeps it across exec)."""
     code = (
-        "import resource,sys; sys.path.insert(0, %r)\n"
+        "import sys; sys.path.insert(0, %r)\n"
         "from asyncevgs.events.stats import event_info\n"
         "i = event_info(%r)\n"
-        "print(i.count, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)" % (str(ROOT), str(path))
+        "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1]\n"
+        "print(i.count, hwm)" % (str(ROOT), str(path))
     )
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout.split()
     return int(out[1]) / 1024

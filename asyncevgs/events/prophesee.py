@@ -23,7 +23,7 @@ from asyncevgs.errors import InputError
 from asyncevgs.events.base import EventReader, Events, Triggers
 
 # bytes read per batch: bounds memory whatever the file size
-BATCH_BYTES = 16 << 20
+BATCH_BYTES = 8 << 20
 
 _PLUGIN_SIZES = [  # (substring of plugin / integrator / system name, width, height); first match wins
     ("imx636", 1280, 720),

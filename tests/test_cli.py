@@ -1,0 +1,40 @@
+"""The CLI dispatcher: help, unknown commands, errors as one line with a non-zero exit."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from asyncevgs.cli import GROUPS, main
+
+
+def test_top_level_help_lists_every_group(capsys):
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    for g in GROUPS:
+        assert g in out
+
+
+def test_no_arguments_prints_help_and_fails(capsys):
+    assert main([]) == 2
+    assert "usage: asyncevgs" in capsys.readouterr().out
+
+
+def test_unknown_command(capsys):
+    assert main(["frobnicate"]) == 2
+    assert "unknown command 'frobnicate'" in capsys.readouterr().err
+
+
+def test_every_group_has_help():
+    for g in GROUPS:
+        r = subprocess.run([sys.executable, "-m", "asyncevgs.cli", g, "--help"], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, (g, r.stderr[-2000:])
+        assert "usage" in r.stdout.lower(), g
+        assert "Traceback" not in r.stderr
+
+
+def test_error_exit_code_without_traceback(tmp_path):
+    bad = tmp_path / "x.raw"
+    bad.write_bytes(b"% format EVT9\n% end\n")
+    r = subprocess.run([sys.executable, "-m", "asyncevgs.cli", "events", "info", str(bad)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and "Traceback" not in r.stderr and "EVT9" in r.stderr
