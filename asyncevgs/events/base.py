@@ -16,6 +16,11 @@ import numpy as np
 from asyncevgs.errors import InputError
 
 
+def signed_polarity(p: np.ndarray) -> np.ndarray:
+    """Any polarity encoding (0/1, bool, -1/+1) -> int8 {-1, +1}; positive means ON."""
+    return (np.asarray(p) > 0).view(np.int8) * np.int8(2) - np.int8(1)
+
+
 @dataclass
 class Events:
     """A batch of CD events, struct-of-arrays. All arrays have shape [N]."""

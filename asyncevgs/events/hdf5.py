@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from asyncevgs.errors import InputError
-from asyncevgs.events.base import EventReader, Events, Triggers
+from asyncevgs.events.base import EventReader, Events, Triggers, signed_polarity
 
 CHUNK = 1 << 20  # events per read batch and per HDF5 chunk
 # what h5py raises for damaged files, depending on where the damage is
@@ -106,7 +106,7 @@ class H5Reader(EventReader):
                 j = min(i + CHUNK, self.count)
                 t = ev["t"][i:j].astype(np.int64) + self._t_offset
                 p = ev["p"][i:j]
-                p = np.where(p > 0, 1, -1).astype(np.int8) if dsec or p.dtype != np.int8 else p
+                p = signed_polarity(p) if dsec or p.dtype != np.int8 else p
                 yield Events(ev["x"][i:j], ev["y"][i:j], t, p), Triggers()
             if "triggers" in self._f and start == 0:
                 tr = self._f["triggers"]

@@ -19,7 +19,7 @@ import numpy as np
 
 from asyncevgs.errors import InputError
 from asyncevgs.events._text import parse_lines
-from asyncevgs.events.base import EventReader, Events, Triggers
+from asyncevgs.events.base import EventReader, Events, Triggers, signed_polarity
 
 TEXT_BLOCK = 8 << 20  # bytes of text parsed per batch
 # what a damaged zip archive makes the standard library raise
@@ -129,7 +129,7 @@ class NpzReader(EventReader):
                 raise InputError(f"{k} out of uint16 range", self.path)
         p = arrs["p"]
         try:
-            self._ev = Events(arrs["x"], arrs["y"], arrs["t"], np.where(p > 0, 1, -1))
+            self._ev = Events(arrs["x"], arrs["y"], arrs["t"], signed_polarity(p))
         except (ValueError, TypeError) as e:
             raise InputError(f"malformed arrays ({e})", self.path) from None
         self.count = len(self._ev)
@@ -169,7 +169,7 @@ class Aedat4Reader(EventReader):
                 if pk.get("stream_id") != self._stream or "events" not in pk:
                     continue
                 e = pk["events"]
-                yield Events(e["x"], e["y"], e["t"].astype(np.int64), np.where(e["on"], 1, -1)), Triggers()
+                yield Events(e["x"], e["y"], e["t"].astype(np.int64), signed_polarity(e["on"])), Triggers()
         except InputError:
             raise
         except Exception as e:
