@@ -6,6 +6,7 @@ Our layout (``attrs["asyncevgs_format"] == "events"``, version 1)::
     /events/t  int64  [N]  absolute microseconds in the event clock
     /events/p  int8   [N]  +1 / -1
     /events/ms_to_idx uint64 [M]  index of the first event with t >= t_origin_us + 1000 k
+    (x, y, t, p are Blosc/LZ4-compressed, chunks of 2^20 events)
     /triggers/{t int64, value int8, id int8}   (optional)
     root attrs: asyncevgs_format="events", version=1, width, height, t_origin_us
 
@@ -125,8 +126,13 @@ class H5Writer:
         self._f = h5py.File(self.path, "w")
         self._f.attrs.update(asyncevgs_format="events", version=1, width=self.width, height=self.height)
         g = self._f.create_group("events")
+        import hdf5plugin
+
+        # Blosc/LZ4 with byte shuffle: ~4-10x smaller for sorted times and clustered coordinates,
+        # decoded at GB/s; any HDF5 reader with hdf5plugin (or the Blosc filter) reads it
+        comp = hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE)
         self._ds = {
-            k: g.create_dataset(k, shape=(0,), maxshape=(None,), dtype=dt, chunks=(CHUNK,))
+            k: g.create_dataset(k, shape=(0,), maxshape=(None,), dtype=dt, chunks=(CHUNK,), **comp)
             for k, dt in (("x", "u2"), ("y", "u2"), ("t", "i8"), ("p", "i1"))
         }
         self._n = 0
