@@ -1,0 +1,155 @@
+"""Scene presets: geometry, textures, lighting and where the handheld sweep goes.
+
+World frame: x right, y down (gravity +y), z forward from the sweep's start, metres, so that a camera
+at the origin with identity rotation looks into the scene (OpenCV camera convention). Each preset is a
+pure function of the seed (object placement jitter, procedural textures).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from asyncevgs.errors import InputError
+from asyncevgs.synth.raycast import Geometry, Lighting, Renderer
+from asyncevgs.synth.textures import make_atlas
+
+
+@dataclass
+class ScenePreset:
+    """A built scene plus the sweep it is filmed with."""
+
+    name: str
+    description: str
+    geometry: Geometry
+    textures: list[str]  # texture names, index = texture id in the geometry
+    lighting: Lighting
+    path_start: tuple[float, float, float]  # camera centre at the start of the sweep (metres)
+    path_end: tuple[float, float, float]  # camera centre at the end of the sweep
+    target: tuple[float, float, float]  # point the camera keeps looking at
+
+    def renderer(self, texture_size: int, seed: int) -> Renderer:
+        return Renderer(self.geometry, make_atlas(self.textures, texture_size, seed), self.lighting)
+
+
+class _Tex:
+    """Name -> index registry while building a preset."""
+
+    def __init__(self) -> None:
+        self.names: list[str] = []
+
+    def __call__(self, name: str) -> int:
+        if name not in self.names:
+            self.names.append(name)
+        return self.names.index(name)
+
+
+def _room(rng: np.random.Generator) -> ScenePreset:
+    g, T = Geometry(), _Tex()
+    g.add_quad((-3.0, 1.0, 0.0), (6.0, 0, 0), (0, 0, 5.0), T("wood"), 3, 2.5)  # floor
+    g.add_quad((-3.0, -2.0, 4.5), (6.0, 0, 0), (0, 3.0, 0), T("bricks"), 4, 2)  # back wall
+    g.add_quad((-2.5, -2.0, 0.0), (0, 0, 4.5), (0, 3.0, 0), T("noise"), 2, 1.3, (0.9, 0.95, 1.0))  # left wall
+    g.add_quad((-0.9, -1.2, 4.49), (1.2, 0, 0), (0, 1.2, 0), T("astronaut"))  # poster
+    g.add_quad((0.6, -1.0, 4.49), (1.3, 0, 0), (0, 0.9, 0), T("text"))  # notice board
+    g.add_quad((-2.49, -1.3, 1.8), (0, 0, 1.4), (0, 1.0, 0), T("coffee"))  # poster on the side wall
+    jx, jz = rng.uniform(-0.15, 0.15, 2)
+    g.add_box((-1.4 + jx, 0.2, 2.3 + jz), (-0.6 + jx, 1.0, 3.1 + jz), T("checker"), 2.0)
+    g.add_box((0.7, 0.5, 2.0), (1.3, 1.0, 2.6), T("stripes"), 1.5, (1.0, 0.9, 0.8))
+    g.add_sphere((0.2 + jx, 0.6, 3.3), 0.4, T("colorwheel"), 2, 1)
+    return ScenePreset("room", "room corner: floor, two walls with posters, boxes and a ball", g, T.names,
+                       Lighting(), (-0.6, -0.1, 0.0), (0.6, 0.0, 0.2), (0.0, 0.0, 3.2))  # fmt: skip
+
+
+def _desk(rng: np.random.Generator) -> ScenePreset:
+    g, T = Geometry(), _Tex()
+    g.add_quad((-1.5, 0.5, 0.5), (3.0, 0, 0), (0, 0, 2.5), T("wood"), 2, 2)  # desk top
+    g.add_quad((-2.0, -1.5, 3.0), (4.0, 0, 0), (0, 3.0, 0), T("noise"), 3, 2.25, (1.0, 0.95, 0.85))  # wall, down to the floor
+    g.add_quad((-0.9, -0.9, 2.99), (0.8, 0, 0), (0, 0.8, 0), T("chelsea"))
+    g.add_quad((0.1, -1.0, 2.99), (1.0, 0, 0), (0, 0.7, 0), T("page"))
+    # A sheet of text lying on the desk, a stack of books, a mug-sized box and a ball.
+    g.add_quad((-0.5, 0.499, 1.3), (0.6, 0, 0), (0, 0, 0.42), T("text"))
+    for k in range(4):
+        h0 = 0.5 - 0.06 * (k + 1)
+        dx = rng.uniform(-0.03, 0.03)
+        g.add_box((0.4 + dx, h0, 1.6), (0.85 + dx, h0 + 0.06, 1.9), T("stripes"), 4.0,
+                  tuple(rng.uniform(0.4, 1.0, 3)))  # fmt: skip
+    g.add_box((-1.1, 0.2, 1.8), (-0.8, 0.5, 2.1), T("rocket"), 3.0)
+    g.add_sphere((0.0, 0.35, 2.3), 0.15, T("ihc"), 2, 1)
+    g.add_box((0.9, -0.3, 2.5), (1.0, 0.5, 2.6), T("checker"), 6.0)  # a thin lamp post: occluder, thin lines
+    return ScenePreset("desk", "desk with books, objects, a printed page and pictures on the wall", g, T.names,
+                       Lighting(direction=(0.2, -1.0, -0.3)), (-0.35, -0.35, 0.2), (0.35, -0.3, 0.35),
+                       (0.0, 0.12, 2.1))  # fmt: skip
+
+
+def _street(rng: np.random.Generator) -> ScenePreset:
+    g, T = Geometry(), _Tex()
+    g.add_quad((-8.0, 1.6, 0.0), (16.0, 0, 0), (0, 0, 12.0), T("gravel"), 8, 6)  # street
+    g.add_quad((-6.0, -5.0, 9.0), (12.0, 0, 0), (0, 6.6, 0), T("brick"), 6, 3.3)  # facade
+    g.add_quad((-12.0, -6.0, 14.0), (24.0, 0, 0), (0, 7.6, 0), T("hubble"), 2, 1)  # far backdrop
+    for r in range(2):
+        for c in range(4):
+            x0 = -4.5 + 2.4 * c + rng.uniform(-0.1, 0.1)
+            y0 = -4.2 + 2.3 * r
+            g.add_box((x0, y0, 8.85), (x0 + 1.3, y0 + 1.5, 9.0), T("checker"), 3.0, (0.6, 0.75, 1.0))  # windows
+    g.add_quad((-1.2, -0.2, 8.98), (2.4, 0, 0), (0, 0.6, 0), T("text"), 2, 0.5)  # shop sign
+    g.add_box((-2.4, -0.1, 8.7), (-1.4, 1.6, 9.0), T("wood"), 1.5)  # door
+    g.add_box((1.9, -3.0, 5.0), (2.0, 1.6, 5.1), T("stripes"), 3.0, (0.5, 0.5, 0.6))  # lamp post
+    g.add_sphere((-3.0, 1.0, 6.0), 0.6, T("grass"), 3, 2)  # a round bush
+    return ScenePreset("street", "street facade with windows, sign, lamp post, far backdrop", g, T.names,
+                       Lighting(direction=(0.5, -0.7, -0.5), background=(0.6, 0.75, 0.95)),
+                       (-1.5, -0.2, 0.0), (1.5, -0.3, 0.5), (0.0, -0.8, 9.0))  # fmt: skip
+
+
+def _shelf(rng: np.random.Generator) -> ScenePreset:
+    g, T = Geometry(), _Tex()
+    g.add_quad((-3.0, 1.2, 0.0), (6.0, 0, 0), (0, 0, 4.0), T("gravel"), 3, 2, (0.8, 0.8, 0.85))  # floor
+    g.add_quad((-3.0, -2.0, 3.2), (6.0, 0, 0), (0, 3.2, 0), T("noise"), 3, 1.6, (0.8, 0.9, 1.0))  # wall
+    g.add_box((-1.25, -1.3, 2.0), (1.25, 1.2, 2.05), T("wood"), 1.0)  # back panel
+    g.add_box((-1.3, -1.3, 1.6), (-1.25, 1.2, 2.05), T("wood"), 1.0)
+    g.add_box((1.25, -1.3, 1.6), (1.3, 1.2, 2.05), T("wood"), 1.0)
+    book_tex = ["stripes", "text", "checker", "rocket", "coffee"]
+    for s_ in range(3):
+        y = -0.6 + 0.6 * s_
+        g.add_box((-1.25, y, 1.6), (1.25, y + 0.03, 2.0), T("wood"), 1.0)  # board
+        x = -1.2
+        while x < 1.1:
+            w = float(rng.uniform(0.04, 0.12))
+            h = float(rng.uniform(0.3, 0.5))
+            if rng.uniform() < 0.12:
+                g.add_sphere((x + 0.12, y - 0.12, 1.8), 0.12, T("colorwheel"))
+                x += 0.28
+                continue
+            g.add_box((x, y - h, 1.65), (x + w, y, 1.95), T(book_tex[int(rng.integers(len(book_tex)))]), 4.0,
+                      tuple(rng.uniform(0.3, 1.0, 3)))  # fmt: skip
+            x += w + 0.01
+    g.add_quad((-1.0, -1.25, 1.99), (2.0, 0, 0), (0, 0.6, 0), T("astronaut"), 2, 0.6)
+    return ScenePreset("shelf", "bookshelf: many thin books (fine detail), boards, occlusions", g, T.names,
+                       Lighting(direction=(-0.3, -0.8, -0.6)), (-0.5, -0.2, -0.7), (0.5, 0.0, -0.55),
+                       (0.0, -0.1, 1.8))  # fmt: skip
+
+
+def _tiny(rng: np.random.Generator) -> ScenePreset:
+    g, T = Geometry(), _Tex()
+    g.add_quad((-2.0, -1.5, 3.0), (4.0, 0, 0), (0, 3.0, 0), T("astronaut"), 1, 1)
+    g.add_box((-0.6, -0.2, 2.0), (0.0, 0.6, 2.5), T("checker"), 2.0)
+    g.add_sphere((0.7, 0.2, 2.2), 0.35, T("noise"), 2, 1)
+    return ScenePreset("tiny", "test scene: one poster, a box, a ball", g, T.names, Lighting(),
+                       (-0.2, 0.0, 0.0), (0.2, 0.0, 0.05), (0.0, 0.0, 2.6))  # fmt: skip
+
+
+PRESETS: dict[str, Callable[[np.random.Generator], ScenePreset]] = {
+    "room": _room,
+    "desk": _desk,
+    "street": _street,
+    "shelf": _shelf,
+    "tiny": _tiny,
+}
+
+
+def build_preset(name: str, seed: int) -> ScenePreset:
+    """Build preset ``name`` (see :data:`PRESETS`) with placement jitter from ``seed``."""
+    if name not in PRESETS:
+        raise InputError(f"unknown scene preset {name!r} (known: {', '.join(PRESETS)})")
+    return PRESETS[name](np.random.default_rng([seed, 1]))
