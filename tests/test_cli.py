@@ -38,3 +38,19 @@ def test_error_exit_code_without_traceback(tmp_path):
     bad.write_bytes(b"% format EVT9\n% end\n")
     r = subprocess.run([sys.executable, "-m", "asyncevgs.cli", "events", "info", str(bad)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 1 and "Traceback" not in r.stderr and "EVT9" in r.stderr
+
+
+def test_atomic_outputs_get_normal_permissions(tmp_path):
+    import os
+
+    from asyncevgs.events import Events, write_events
+    from asyncevgs.fileio import write_json
+
+    umask = os.umask(0o022)
+    try:
+        write_json(tmp_path / "a.json", {"a": 1})
+        write_events(tmp_path / "e.h5", Events([1], [1], [1], [1]), 4, 4)
+    finally:
+        os.umask(umask)
+    for name in ("a.json", "e.h5"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o644

@@ -7,7 +7,6 @@ Both stream (bounded memory) and write atomically: the file appears under its na
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Literal
 
@@ -15,6 +14,7 @@ import numpy as np
 
 from asyncevgs.errors import InputError
 from asyncevgs.events.base import Events, Triggers
+from asyncevgs.fileio import temp_beside
 
 WriteFormat = Literal["h5", "evt3"]
 
@@ -44,10 +44,7 @@ class EventWriter:
         if self.fmt == "evt3" and (width > 2048 or height > 2048):
             raise InputError(f"EVT 3.0 addresses at most 2048x2048 pixels, not {width}x{height}", self.path)
         self.width, self.height = int(width), int(height)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
-        os.close(fd)
-        self._tmp = Path(tmp)
+        self._tmp = temp_beside(self.path)
         self.count = 0
         self._last_t: int | None = None
         if self.fmt == "h5":
