@@ -1,0 +1,12 @@
+"""Events to grayscale frames (stage 1 of the paper): E2VID / FireNet, a high-pass-filter baseline,
+the paper's preprocessing and the ``asyncevgs e2v run | train`` commands.
+
+Modules: ``voxel`` (E2VID voxel grid, windows, frame times), ``models`` (E2VIDRecurrent, FireNet;
+state-dict compatible with the released checkpoints), ``checkpoint`` (weights_only loading, our
+shipped weights in ``weights/``), ``hpf`` (Scheerlinck 2018 high-pass filter), ``preprocess``
+(bilateral denoising + brightness balancing), ``run`` (the stage), ``data`` / ``train`` (our own
+training on simulated events), ``metrics`` / ``evaluate`` (E2V scores against GT frames), ``cli``.
+
+>>> from asyncevgs.e2v.run import run_e2v, E2VRunConfig
+>>> run_e2v("scene/", "out/frames", E2VRunConfig(method="learned"))
+"""

@@ -1,0 +1,75 @@
+"""``asyncevgs e2v``: events to grayscale frames (``run``) and training our own network (``train``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+
+from asyncevgs.errors import InputError
+
+
+@dataclass
+class Run:
+    """Reconstruct grayscale frames from an event file or a scene folder; writes PNGs + frames.json."""
+
+    input: tyro.conf.Positional[Path]  # scene folder (events.<ext> at its root) or an event file
+    out: Path  # output folder (PNG frames + frames.json); never the input folder
+    method: Literal["learned", "hpf", "checkpoint"] = "learned"  # shipped network | high-pass filter | --checkpoint
+    checkpoint: Path | None = None  # E2VID / FireNet checkpoint for --method checkpoint
+    num_frames: int | None = None  # frames to write (default: as many as RGB frames in a scene, else every window)
+    window_us: int | None = None  # fixed-duration windows instead of 0.35 W H events
+    events_per_window: int | None = None  # count windows of this many events (default 0.35 W H)
+    width: int | None = None  # sensor size when the file does not say
+    height: int | None = None
+    preprocess: bool = True  # bilateral denoising + brightness balancing (the paper's)
+    hpf_cutoff_hz: float = 5.0  # hpf method: cutoff frequency in Hz (alpha = 2 pi f rad/s)
+    threads: int = 2  # torch CPU threads
+    seed: int = 0  # no randomness is used; kept for the uniform interface
+
+    def run(self) -> int:
+        from asyncevgs.e2v.run import E2VRunConfig, run_e2v
+
+        summary = run_e2v(
+            self.input,
+            self.out,
+            E2VRunConfig(
+                method=self.method, checkpoint=self.checkpoint, num_frames=self.num_frames, window_us=self.window_us,
+                events_per_window=self.events_per_window, width=self.width, height=self.height, preprocess=self.preprocess,
+                hpf_cutoff_hz=self.hpf_cutoff_hz, threads=self.threads,
+            ),
+        )  # fmt: skip
+        print(f"wrote {summary['num_frames']} frames to {self.out} ({summary['frames_per_second']:.1f} frames/s, {summary['windows']} windows)")
+        return 0
+
+
+@dataclass
+class Train:
+    """Train an E2V network on simulated sequences; writes model.pt + train_log.json into --out."""
+
+    out: Path  # output folder
+    preset: Literal["firenet-cpu", "firenet-hpf-cpu", "smoke"] = "firenet-cpu"  # recipe (see asyncevgs/e2v/weights/MODEL_CARD.md)
+    iterations: int | None = None  # override the preset's optimiser steps (changes the schedule)
+    stop_after: int | None = None  # stop after this many steps of the schedule (same weights as the full run there)
+    seed: int = 0  # data, initialisation and batch order
+    threads: int = 1  # torch CPU threads
+
+    def run(self) -> int:
+        from asyncevgs.e2v.train import PRESETS, train
+
+        cfg = dataclasses.replace(PRESETS[self.preset], seed=self.seed, threads=self.threads)
+        if self.iterations is not None:
+            if self.iterations <= 0:
+                raise InputError(f"--iterations must be positive, got {self.iterations}")
+            cfg = dataclasses.replace(cfg, iterations=self.iterations)
+        log = train(cfg, self.out, stop_after=self.stop_after)
+        v = log["val"][-1]
+        print(f"trained {cfg.arch} ({log['num_parameters']} parameters) in {log['train_seconds']:.0f} s; held-out SSIM {v['ssim']:.4f}; wrote {self.out / 'model.pt'}", file=sys.stdout)
+        return 0
+
+
+COMMAND = Annotated[Run, tyro.conf.subcommand("run")] | Annotated[Train, tyro.conf.subcommand("train")]

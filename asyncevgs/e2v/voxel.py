@@ -1,0 +1,175 @@
+"""The E2VID event representation (voxel grid), event windows and the choice of frame times.
+
+Voxel grid (Rebecq et al. 2019, ``events_to_voxel_grid``): B temporal bins; an event at time t in a
+window whose first and last events are at t0 and tN lands at t' = (B-1)(t-t0)/(tN-t0) and is split
+bilinearly between bins floor(t') and floor(t')+1 with its polarity (+1/-1) as weight. The grid is then
+normalised to zero mean, unit std over its non-zero voxels only (zeros stay zero).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+
+from asyncevgs.errors import InputError
+from asyncevgs.events.base import Events
+
+DEFAULT_BINS = 5  # E2VID / FireNet checkpoints are trained with 5 bins
+DEFAULT_EVENTS_PER_PIXEL = 0.35  # window size N = 0.35 * W * H events (paper / E2VID default)
+
+
+def events_to_voxel(events: Events, num_bins: int, width: int, height: int, normalize: bool = True) -> np.ndarray:
+    """E2VID voxel grid of one window of events.
+
+    events: sorted by t, coordinates inside the ``width`` x ``height`` sensor.
+    Returns float32 [num_bins, height, width]; all zeros for an empty window.
+    """
+    if num_bins < 1:
+        raise InputError(f"num_bins must be >= 1, got {num_bins}")
+    grid = np.zeros(num_bins * height * width, np.float64)
+    n = len(events)
+    if n:
+        x = events.x.astype(np.int64)
+        y = events.y.astype(np.int64)
+        if int(x.max()) >= width or int(y.max()) >= height:
+            raise InputError(f"events fall outside the {width}x{height} sensor (max x {int(x.max())}, max y {int(y.max())})")
+        t = events.t.astype(np.float64)
+        span = t[-1] - t[0]
+        # E2VID divides by (tN - t0) and uses 1 when it is 0 (all events at one instant -> bin 0)
+        ts = (num_bins - 1) * (t - t[0]) / (span if span > 0 else 1.0)
+        p = events.p.astype(np.float64)
+        ti = np.floor(ts).astype(np.int64)
+        dt = ts - ti
+        pix = y * width + x
+        left = ti < num_bins
+        grid += np.bincount(ti[left] * height * width + pix[left], weights=(p * (1.0 - dt))[left], minlength=grid.size)
+        right = (ti + 1) < num_bins
+        grid += np.bincount((ti[right] + 1) * height * width + pix[right], weights=(p * dt)[right], minlength=grid.size)
+    grid = grid.reshape(num_bins, height, width)
+    if normalize:
+        grid = normalize_voxel(grid)
+    return grid.astype(np.float32)
+
+
+def normalize_voxel(grid: np.ndarray) -> np.ndarray:
+    """Zero mean, unit std over the non-zero voxels only (E2VID); zeros stay zero. Any shape."""
+    nz = grid != 0
+    k = int(nz.sum())
+    if k == 0:
+        return grid
+    mean = grid.sum() / k
+    var = (grid**2).sum() / k - mean**2
+    std = float(np.sqrt(max(var, 0.0)))
+    if std <= 0:  # every non-zero voxel equal: centre them only
+        return np.where(nz, grid - mean, 0.0)
+    return np.where(nz, (grid - mean) / std, 0.0)
+
+
+def voxel_tensor(events: Events, num_bins: int, width: int, height: int) -> torch.Tensor:
+    """Normalised voxel grid as a float32 tensor [1, num_bins, height, width] (a batch of one)."""
+    return torch.from_numpy(events_to_voxel(events, num_bins, width, height))[None]
+
+
+@dataclass
+class WindowSpec:
+    """How the stream is cut into consecutive windows: by event count or by duration."""
+
+    mode: Literal["count", "duration"] = "count"  # count: N events per window; duration: fixed us
+    events_per_window: int | None = None  # count mode; None -> 0.35 * W * H
+    window_us: int | None = None  # duration mode: window length in microseconds
+
+    def resolved_count(self, width: int, height: int) -> int:
+        """Events per window in count mode."""
+        if self.events_per_window is not None:
+            if self.events_per_window <= 0:
+                raise InputError(f"events_per_window must be positive, got {self.events_per_window}")
+            return int(self.events_per_window)
+        return max(1, int(round(DEFAULT_EVENTS_PER_PIXEL * width * height)))
+
+
+def iter_windows(chunks: Iterator[Events], spec: WindowSpec, width: int, height: int, t_start: int | None = None) -> Iterator[tuple[Events, int, int]]:
+    """Cut an event stream (an iterator of sorted batches, any size) into consecutive windows.
+
+    Yields (events, t0_us, t1_us) with the window covering [t0, t1); in count mode t1 is one past the
+    window's last event and the next window starts there; in duration mode windows are aligned at
+    ``t_start`` (default: the first event) and empty windows are yielded too. Memory: one window.
+    """
+    if spec.mode == "count":
+        n = spec.resolved_count(width, height)
+        buf: list[Events] = []
+        have = 0
+        t0 = t_start
+        for ev in chunks:
+            if len(ev) == 0:
+                continue
+            if t0 is None:
+                t0 = int(ev.t[0])
+            buf.append(ev)
+            have += len(ev)
+            while have >= n:
+                cat = Events.concatenate(buf)
+                win, rest = cat[:n], cat[n:]
+                t1 = int(win.t[-1]) + 1
+                yield win, t0, t1
+                t0 = t1
+                buf, have = ([rest] if len(rest) else []), len(rest)
+        if have:
+            cat = Events.concatenate(buf)
+            yield cat, int(t0 if t0 is not None else cat.t[0]), int(cat.t[-1]) + 1
+    elif spec.mode == "duration":
+        if spec.window_us is None or spec.window_us <= 0:
+            raise InputError(f"duration windows need a positive window_us, got {spec.window_us}")
+        dt = int(spec.window_us)
+        start = t_start
+        buf = []
+        for ev in chunks:
+            if len(ev) == 0:
+                continue
+            if start is None:
+                start = int(ev.t[0])
+            buf.append(ev)
+            while int(ev.t[-1]) >= start + dt:
+                cat = Events.concatenate(buf)
+                k = int(np.searchsorted(cat.t, start + dt, side="left"))
+                yield cat[:k], start, start + dt
+                buf = [cat[k:]]
+                start += dt
+        if start is not None:
+            cat = Events.concatenate(buf)
+            if len(cat):
+                yield cat, start, start + dt
+    else:
+        raise InputError(f"unknown window mode {spec.mode!r} (count | duration)")
+
+
+def frame_schedule(n_windows: int, num_frames: int | None) -> np.ndarray:
+    """Indices of the windows whose reconstructions are written, as evenly spread as possible.
+
+    ``num_frames`` None -> every window. The last window is always included so that the written frames
+    cover the stream; the recurrent model still sees every window (its state needs them).
+    Returns int64 [min(num_frames, n_windows)], strictly increasing.
+    """
+    if n_windows <= 0:
+        return np.zeros(0, np.int64)
+    if num_frames is None or num_frames >= n_windows:
+        return np.arange(n_windows, dtype=np.int64)
+    if num_frames <= 0:
+        raise InputError(f"num_frames must be positive, got {num_frames}")
+    # frame k at the end of the k-th of num_frames equal parts: indices round((k+1) n / m) - 1
+    idx = np.round((np.arange(1, num_frames + 1) * n_windows) / num_frames).astype(np.int64) - 1
+    return np.unique(np.clip(idx, 0, n_windows - 1))
+
+
+def count_for_num_frames(total_events: int, num_frames: int, width: int, height: int, min_windows_per_frame: int = 1) -> int:
+    """Events per window so that about ``num_frames`` frames cover ``total_events`` with at least
+    ``min_windows_per_frame`` windows each, capped at the 0.35 W H default (smaller windows are fine,
+    larger ones smear). Used when the user asks for a frame count but not a window size."""
+    default = max(1, int(round(DEFAULT_EVENTS_PER_PIXEL * width * height)))
+    if num_frames <= 0 or total_events <= 0:
+        return default
+    per = total_events // (num_frames * max(1, min_windows_per_frame))
+    return int(max(1, min(default, per)))

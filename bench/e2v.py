@@ -1,0 +1,247 @@
+"""E2V benchmark: learned vs tuned high-pass filter vs raw integration, real recordings, speed.
+
+    .venv/bin/python bench/e2v.py [--quick] [--weights PATH] [--seed 0]
+
+Writes bench/results/e2v.json, bench/results/e2v_real_contact.png and prints tables.
+
+1. Held-out generator sequences (``asyncevgs.e2v.data``, held-out pictures / texture seeds, not seen in
+   training), clean and realistic (v2e noisy) presets.
+2. Scenes of the 3D simulator (``asyncevgs.synth.simulate``, GT event-camera frames at 100 Hz),
+   clean and realistic.
+   Metric (both): GT linear -> display (gamma 1/2.2), per-frame least-squares affine fit of the
+   output, SSIM (Gaussian 11x11, sigma 1.5) and MSE; the first ``skip`` frames are left out (no history
+   yet) for every method alike. hpf uses the true mean contrast threshold and its best cutoff of a sweep
+   *on the test data itself* (the most generous tuning); raw integration is the cutoff-0 filter.
+   Structure agreement: SSIM between SPEC's structure maps S(.) of the fitted output and of the GT.
+3. Real recordings (``../shared/data/real-events``): frames from learned and hpf, sanity checks and a
+   contact sheet.
+4. Speed: reconstructed frames/s at 320x180 and 1280x720 (0.35 W H events per window) on this CPU.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+import tyro
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from asyncevgs.e2v.checkpoint import SHIPPED_WEIGHTS, load_checkpoint  # noqa: E402
+from asyncevgs.e2v.data import SequenceConfig, make_sequence  # noqa: E402
+from asyncevgs.e2v.evaluate import reconstruct_hpf, reconstruct_learned, score  # noqa: E402
+from asyncevgs.e2v.hpf import HighPassFilter  # noqa: E402
+from asyncevgs.e2v.metrics import affine_fit, ssim, to_display  # noqa: E402
+from asyncevgs.e2v.inputs import model_input_for  # noqa: E402
+from asyncevgs.events.base import Events  # noqa: E402
+
+RESULTS = REPO / "bench" / "results"
+CUTOFFS_HZ = (0.0, 0.1, 0.3, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
+
+
+@dataclass
+class Args:
+    quick: bool = False  # fewer sequences and scenes (a smoke run)
+    weights: Path = SHIPPED_WEIGHTS  # checkpoint of the learned method
+    seed: int = 0  # first held-out sequence / scene seed
+    threads: int = 2  # torch threads
+    skip: int = 2  # frames left out of the scores at the start of each sequence
+    sequences: int = 12  # held-out generator sequences per noise preset
+    scenes: int = 2  # 3D-simulator scenes per noise preset
+    sections: str = "synth,scenes,real,speed"  # which parts to run
+    name: str = "e2v"  # results file: bench/results/NAME.json
+
+
+def structure_map(y: torch.Tensor, sigma: float = 2.0, c: float = 0.01) -> torch.Tensor:
+    """SPEC's structure extractor on gray [N, H, W]: (Y - mu) / (sigma_local + c), min-max to [0, 1].
+    (Bench-local; mu / sigma_local from a Gaussian of std ``sigma`` px.)"""
+    r = int(3 * sigma)
+    x = torch.arange(-r, r + 1, dtype=y.dtype)
+    g = torch.exp(-(x**2) / (2 * sigma**2))
+    g = g / g.sum()
+    t = y[:, None]
+
+    def blur(a: torch.Tensor) -> torch.Tensor:
+        a = F.pad(a, (r, r, r, r), mode="reflect")
+        return F.conv2d(F.conv2d(a, g.view(1, 1, 1, -1)), g.view(1, 1, -1, 1))
+
+    mu = blur(t)
+    sd = (blur(t * t) - mu * mu).clamp_min(0).sqrt()
+    s = ((t - mu) / (sd + c))[:, 0]
+    lo = s.flatten(1).min(1).values[:, None, None]
+    hi = s.flatten(1).max(1).values[:, None, None]
+    return (s - lo) / (hi - lo).clamp_min(1e-12)
+
+
+def structure_ssim(out: np.ndarray, gt_linear: np.ndarray, skip: int) -> float:
+    gt = to_display(torch.from_numpy(gt_linear[skip:].astype(np.float64)))
+    fit = affine_fit(torch.from_numpy(out[skip:].astype(np.float64)), gt).clamp(0, 1)
+    return float(ssim(structure_map(fit)[:, None], structure_map(gt)[:, None]).mean())
+
+
+def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int) -> dict:
+    """streams: dicts with events, width, height, times, gt [K, H, W] linear, C, n_per. Returns metrics."""
+    res: dict = {"learned": [], "hpf": {str(c): [] for c in CUTOFFS_HZ}, "struct_learned": [], "struct_hpf": {str(c): [] for c in CUTOFFS_HZ}}
+    for s in streams:
+        out = reconstruct_learned(model, s["events"], s["width"], s["height"], s["times"], s["n_per"])
+        res["learned"].append(score(out, s["gt"], skip))
+        res["struct_learned"].append(structure_ssim(out, s["gt"], skip))
+        for c in CUTOFFS_HZ:
+            o = reconstruct_hpf(s["events"], s["width"], s["height"], s["times"], c, s["C"])
+            res["hpf"][str(c)].append(score(o, s["gt"], skip))
+            res["struct_hpf"][str(c)].append(structure_ssim(o, s["gt"], skip))
+
+    def mean(rows: list[dict]) -> dict:
+        return {"ssim": float(np.mean([r["ssim"] for r in rows])), "mse": float(np.mean([r["mse"] for r in rows])), "n": len(rows)}
+
+    hpf = {c: mean(v) for c, v in res["hpf"].items()}
+    best = max((c for c in hpf if float(c) > 0), key=lambda c: hpf[c]["ssim"])
+    return {
+        "learned": mean(res["learned"]),
+        "learned_per_stream_ssim": [r["ssim"] for r in res["learned"]],
+        "hpf_sweep": hpf,
+        "hpf_best_cutoff_hz": float(best),
+        "hpf_tuned": hpf[best],
+        "raw_integration": hpf["0.0"],
+        "structure_ssim": {"learned": float(np.mean(res["struct_learned"])), "hpf_tuned": float(np.mean(res["struct_hpf"][best])), "raw_integration": float(np.mean(res["struct_hpf"]["0.0"]))},
+    }
+
+
+def synth_streams(noise: str, n: int, seed: int) -> list[dict]:
+    cfg = SequenceConfig(width=96, height=96, num_windows=24, noise=noise, events_per_pixel=(0.35, 0.35))  # type: ignore[arg-type]
+    out = []
+    for i in range(n):
+        seq = make_sequence(seed + i, cfg, "heldout")
+        out.append({"events": seq.events, "width": 96, "height": 96, "times": seq.t_end_us, "gt": seq.gt, "C": seq.threshold,
+                    "n_per": int(round(0.35 * 96 * 96))})  # fmt: skip
+    return out
+
+
+def scene_streams(noise: str, n: int, seed: int, work: Path) -> list[dict]:
+    from PIL import Image
+
+    from asyncevgs.events import open_events
+    from asyncevgs.synth.simulate import SimConfig, simulate
+
+    out = []
+    for i in range(n):
+        root = work / f"scene_{noise}_{seed + i}"
+        if not (root / "gt" / "cameras.json").exists():
+            simulate(SimConfig.tiny(noise=noise, seed=seed + i), root, overwrite=True, progress=False)
+        meta = json.loads((root / "scene.json").read_text())
+        cams = json.loads((root / "gt" / "cameras.json").read_text())
+        frames = cams["frames"] if isinstance(cams, dict) else cams
+        ev_frames = sorted((f for f in frames if f["camera"] == "event"), key=lambda f: f["t_us"])
+        gt = np.stack([np.array(Image.open(root / f["file"])).astype(np.float32) / 65535.0 for f in ev_frames])
+        with open_events(root / "events.h5") as r:
+            events = r.load()
+        W, H = meta["event_camera"]["width"], meta["event_camera"]["height"]
+        C = meta["event_camera"].get("contrast_threshold") or 0.2
+        out.append({"events": events, "width": W, "height": H, "times": np.array([f["t_us"] for f in ev_frames]), "gt": gt, "C": float(C),
+                    "n_per": int(round(0.35 * W * H))})  # fmt: skip
+    return out
+
+
+def real_section(weights: Path) -> dict:
+    from PIL import Image
+
+    from asyncevgs.e2v.run import E2VRunConfig, run_e2v
+
+    src = REPO.parent / "shared" / "data" / "real-events"
+    rows, tiles = {}, []
+    for f in sorted(src.glob("*.raw")):
+        for method in ("learned", "hpf"):
+            out = RESULTS / "e2v_real" / f"{f.stem}_{method}"
+            cfg = E2VRunConfig(method="checkpoint" if method == "learned" else "hpf", checkpoint=weights if method == "learned" else None, num_frames=12, progress=False)
+            s = run_e2v(f, out, cfg)
+            meta = json.loads((out / "frames.json").read_text())
+            imgs = [np.array(Image.open(out / e["file"])) for e in meta["frames"]]
+            st = np.array([im.std() for im in imgs])
+            sat = np.array([((im <= 1) | (im >= 254)).mean() for im in imgs])
+            rows[f"{f.stem}/{method}"] = {"frames": len(imgs), "fps": s["frames_per_second"], "nan": bool(any(not np.isfinite(im).all() for im in imgs)),
+                                          "min_std": float(st.min()), "max_saturated_frac": float(sat.max()), "constant_frames": int((st < 2).sum())}  # fmt: skip
+            pick = [imgs[i] for i in np.linspace(0, len(imgs) - 1, 4).round().astype(int)]
+            tiles.append(np.concatenate([np.array(Image.fromarray(p).resize((320, int(320 * p.shape[0] / p.shape[1])))) for p in pick], 1))
+    hmax = max(t.shape[0] for t in tiles)
+    sheet = np.concatenate([np.pad(t, ((0, hmax - t.shape[0] + 4), (0, 0)), constant_values=255) for t in tiles], 0)
+    Image.fromarray(sheet).save(RESULTS / "e2v_real_contact.png")
+    return rows
+
+
+def speed_section(model: torch.nn.Module, threads: int) -> dict:
+    torch.set_num_threads(threads)
+    rng = np.random.default_rng(0)
+    res = {}
+    for W, H, reps in ((320, 180, 8), (1280, 720, 3)):
+        n = int(0.35 * W * H)
+        wins = [Events(rng.integers(0, W, n), rng.integers(0, H, n), np.sort(rng.integers(0, 30_000, n)) + 30_000 * k, rng.choice([-1, 1], n)) for k in range(reps + 1)]
+        state = None
+        mk = model_input_for(model, W, H)
+        with torch.inference_mode():
+            model(mk(wins[0], int(wins[0].t[-1])), None)  # warm-up
+            t = time.perf_counter()
+            for w in wins[1:]:
+                _, state = model(mk(w, int(w.t[-1])), state)
+            learned = reps / (time.perf_counter() - t)
+        f = HighPassFilter(W, H, 5.0, 0.2)
+        f.update(wins[0])
+        t = time.perf_counter()
+        for w in wins[1:]:
+            f.update(w)
+            f.display(int(w.t[-1]))
+        hpf = reps / (time.perf_counter() - t)
+        res[f"{W}x{H}"] = {"learned_fps": learned, "hpf_fps": hpf, "events_per_window": n, "threads": threads}
+    return res
+
+
+def main(args: Args) -> int:
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(args.threads)
+    model = load_checkpoint(args.weights)
+    sections = set(args.sections.split(","))
+    n_seq = 3 if args.quick else args.sequences
+    n_scene = 1 if args.quick else args.scenes
+    report: dict = {"weights": str(args.weights), "args": {k: str(v) for k, v in vars(args).items()}}
+    t0 = time.time()
+    for noise in ("clean", "realistic"):
+        if "synth" in sections:
+            report[f"synth_{noise}"] = evaluate_streams(synth_streams(noise, n_seq, 1000 + args.seed), model, args.skip)
+            print(f"[{time.time() - t0:.0f} s] held-out generator, {noise}: done", file=sys.stderr, flush=True)
+        if "scenes" in sections:
+            report[f"scenes_{noise}"] = evaluate_streams(scene_streams(noise, n_scene, 500 + args.seed, RESULTS / "e2v_scenes"), model, args.skip)
+            print(f"[{time.time() - t0:.0f} s] 3D simulator scenes, {noise}: done", file=sys.stderr, flush=True)
+    if "real" in sections:
+        report["real"] = real_section(args.weights)
+    if "speed" in sections:
+        report["speed"] = speed_section(model, args.threads)
+    (RESULTS / f"{args.name}.json").write_text(json.dumps(report, indent=2) + "\n")
+
+    print(f"\n{'data':<22} {'learned SSIM':>12} {'hpf tuned':>10} {'(cutoff)':>9} {'raw int.':>9} {'gap':>7} {'goal':>5} | {'MSE learned':>11} {'hpf':>8} | {'struct L/H':>11}")
+    for key, goal in (("synth_clean", 0.05), ("synth_realistic", 0.10), ("scenes_clean", 0.05), ("scenes_realistic", 0.10)):
+        if key not in report:
+            continue
+        r = report[key]
+        gap = r["learned"]["ssim"] - r["hpf_tuned"]["ssim"]
+        print(f"{key:<22} {r['learned']['ssim']:>12.4f} {r['hpf_tuned']['ssim']:>10.4f} {r['hpf_best_cutoff_hz']:>7.1f}Hz {r['raw_integration']['ssim']:>9.4f} {gap:>+7.3f} {'met' if gap >= goal else 'NOT':>5} | "
+              f"{r['learned']['mse']:>11.5f} {r['hpf_tuned']['mse']:>8.5f} | {r['structure_ssim']['learned']:.3f}/{r['structure_ssim']['hpf_tuned']:.3f}")  # fmt: skip
+    if "real" in report:
+        print("\nreal recordings: frames, min std, max saturated fraction, constant frames, frames/s")
+        for k, v in report["real"].items():
+            print(f"  {k:<40} {v['frames']:>3} {v['min_std']:>7.1f} {v['max_saturated_frac']:>6.3f} {v['constant_frames']:>3} {v['fps']:>7.1f}")
+    if "speed" in report:
+        print("\nspeed (frames/s, voxel grid + model, %d threads):" % args.threads)
+        for k, v in report["speed"].items():
+            print(f"  {k:<10} learned {v['learned_fps']:>8.2f}   hpf {v['hpf_fps']:>8.2f}   ({v['events_per_window']} events/window)")
+    print(f"\nwrote {RESULTS / (args.name + '.json')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(tyro.cli(Args)))

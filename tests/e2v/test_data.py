@@ -1,0 +1,38 @@
+"""Simulated training sequences."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from asyncevgs.e2v.data import HELDOUT_IMAGES, TRAIN_IMAGES, SequenceConfig, make_dataset, make_sequence
+
+
+def test_splits_disjoint() -> None:
+    assert not set(TRAIN_IMAGES) & set(HELDOUT_IMAGES)
+
+
+def test_sequence_shapes_determinism_and_event_consistency() -> None:
+    cfg = SequenceConfig(width=32, height=24, num_windows=6, noise="clean", procedural_fraction=0.0, events_per_pixel=(0.4, 0.4))
+    a = make_sequence(3, cfg)
+    b = make_sequence(3, cfg)
+    assert a.voxels.shape == (6, 5, 24, 32) and a.gt.shape == (6, 24, 32)
+    assert np.array_equal(a.voxels, b.voxels) and np.array_equal(a.gt, b.gt) and np.array_equal(a.events.t, b.events.t)
+    assert np.all(np.diff(a.t_end_us) > 0) and a.gt.min() >= 0 and a.gt.max() <= 1
+    assert not np.array_equal(make_sequence(4, cfg).gt, a.gt)
+    # clean sensor: signed event count x C tracks the log-intensity change between window ends
+    ev = a.events
+    sel = (ev.t > a.t_end_us[0]) & (ev.t <= a.t_end_us[-1])
+    count = np.zeros((24, 32))
+    np.add.at(count, (ev.y[sel], ev.x[sel]), ev.p[sel])
+    dlog = np.log(a.gt[-1] + 1e-3) - np.log(a.gt[0] + 1e-3)
+    moving = np.abs(dlog) > 3 * a.threshold
+    assert moving.sum() > 20
+    corr = np.corrcoef(count[moving] * a.threshold, dlog[moving])[0, 1]
+    assert corr > 0.8
+
+
+def test_dataset_noise_presets() -> None:
+    cfg = SequenceConfig(width=16, height=16, num_windows=3, noise="realistic")
+    vox, gt = make_dataset(range(2), cfg, "heldout", progress=False)
+    assert vox.shape == (2, 3, 5, 16, 16) and gt.shape == (2, 3, 16, 16)
+    assert make_sequence(0, cfg, "heldout").noise == "realistic"
