@@ -6,7 +6,6 @@ Stages not built yet (poses, Gaussian training, evaluation) are named as such, n
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +36,8 @@ class Demo:
         summary = run_demo(self.out, self.preset, self.seed, progress=not self.quiet)
         print(f"\ndemo summary written to {self.out / 'demo.json'}")
         for s in summary["stages"]:
-            print(f"  [{s['status']:>7}] {s['stage']}: {s.get('result', '')}")
+            took = f" ({s['seconds']:.0f} s)" if "seconds" in s else ""
+            print(f"  [{s['status']:>7}] {s['stage']}{took}: {s.get('result', '')}")
         return 0
 
 
@@ -60,7 +60,13 @@ def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = Tr
 
     cfg = SimConfig.tiny(seed=seed) if preset == "tiny" else SimConfig(preset=preset, seed=seed)
     scene = out / "scene"
-    sim = stage("simulate", lambda: _brief(simulate(cfg, scene, overwrite=True, progress=progress)))
+    def sim_stage() -> str:
+        r = simulate(cfg, scene, overwrite=True, progress=progress)
+        st = r["stats"]
+        return (f"{scene}: {st['rgb_frames']} blurred RGB frames (mean blur {st['blur_px_mean']:.1f} px), "
+                f"{r['events']:,} events, {st['gt_event_frames']} GT event frames")
+
+    stage("simulate", sim_stage)
 
     from asyncevgs.scene import check_scene
 
@@ -68,27 +74,22 @@ def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = Tr
         rep = check_scene(scene)
         if not rep.ok:
             raise InputError("simulated scene fails validation: " + "; ".join(rep.problems), scene)
-        return "; ".join(rep.listing)
+        return f"valid ({len(rep.listing)} parts: scene.json, rgb/, rgb_test/, events, gt/cameras.json)"
 
     stage("scene check", check)
 
     from asyncevgs.e2v.run import E2VRunConfig, run_e2v
 
-    stage("events to frames (learned E2V)", lambda: _brief(run_e2v(scene, out / "e2v", E2VRunConfig(progress=progress))))
+    def e2v_stage() -> str:
+        r = run_e2v(scene, out / "e2v", E2VRunConfig(progress=progress))
+        return f"{out / 'e2v'}: {r['num_frames']} frames from {r['windows']} windows, {r['frames_per_second']:.1f} windows/s"
+
+    stage("events to frames (learned E2V)", e2v_stage)
     for name in NOT_YET:
         stages.append({"stage": name, "status": "not yet", "result": "not implemented in this build"})
-    summary = {"preset": preset, "seed": seed, "simulate": sim, "stages": stages}
+    summary = {"preset": preset, "seed": seed, "stages": stages}
     write_json(out / "demo.json", summary)
     return summary
-
-
-def _brief(d: object) -> object:
-    """A JSON-able, short view of a stage's summary dict."""
-    try:
-        json.dumps(d)
-        return d
-    except TypeError:
-        return {k: v for k, v in d.items() if isinstance(v, (int, float, str, bool))} if isinstance(d, dict) else str(d)
 
 
 COMMAND = Demo

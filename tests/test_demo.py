@@ -1,0 +1,20 @@
+"""The demo wires the existing stages end to end (tiny scene, a few seconds)."""
+
+from __future__ import annotations
+
+import json
+
+from asyncevgs.cli import main
+
+
+def test_demo_tiny_runs_every_built_stage(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--preset", "tiny", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "demo.json").read_text())
+    ran = [s["stage"] for s in summary["stages"] if s["status"] == "ran"]
+    assert ran == ["simulate", "scene check", "events to frames (learned E2V)"]
+    assert all(s["status"] == "not yet" for s in summary["stages"][3:])
+    frames = json.loads((out / "e2v" / "frames.json").read_text())
+    frames = frames["frames"] if isinstance(frames, dict) else frames
+    assert len(frames) == len(list((out / "scene" / "rgb").iterdir()))
+    assert "not yet" in capsys.readouterr().out
