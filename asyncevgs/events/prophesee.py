@@ -156,13 +156,13 @@ class RawReader(EventReader):
                     shift = 12
                 elif enc == "EVT2":
                     words = np.frombuffer(buf, dtype="<u4")
-                    out = _decode_evt2(words, state)
+                    out = _decode_evt2_family(words, state, False)
                     shift = 28
                 else:
                     words = np.frombuffer(buf, dtype="<u8")
                     if enc == "EVT21-legacy":  # IMX636 sent each 64-bit word as two 32-bit halves, high half first
                         words = (words << np.uint64(32)) | (words >> np.uint64(32))
-                    out = _decode_evt21(words, state)
+                    out = _decode_evt2_family(words, state, True)
                     shift = 60
                 x, y, t, p, tt, tv, tid, bad = out
                 if bad >= 0:
@@ -173,52 +173,6 @@ class RawReader(EventReader):
                     )
                 offset += len(buf)
                 yield Events(x, y, t, p), Triggers(tt, tv, tid)
-
-
-# EVT 2.0 types (4 MSBs of a 32-bit word)
-_CD_OFF, _CD_ON, _TIME_HIGH, _EXT_TRIGGER, _OTHERS, _CONTINUED, _IMU = 0x0, 0x1, 0x8, 0xA, 0xE, 0xF, 0xD
-
-
-@numba.njit(cache=True, nogil=True)
-def _decode_evt2(words, state):
-    n = words.shape[0]
-    x = np.empty(n, np.uint16)
-    y = np.empty(n, np.uint16)
-    t = np.empty(n, np.int64)
-    p = np.empty(n, np.int8)
-    tt = np.empty(n, np.int64)
-    tv = np.empty(n, np.int8)
-    tid = np.empty(n, np.int8)
-    th = state[0]
-    k = 0
-    m = 0
-    bad = -1
-    for i in range(n):
-        w = np.int64(words[i])
-        typ = w >> 28
-        if typ == 0x0 or typ == 0x1:
-            x[k] = (w >> 11) & 0x7FF
-            y[k] = w & 0x7FF
-            t[k] = th | ((w >> 22) & 0x3F)
-            p[k] = 1 if typ == 0x1 else -1
-            k += 1
-        elif typ == 0x8:
-            nth = (w & 0xFFFFFFF) << 6
-            if nth + (1 << 33) < (th & ((1 << 34) - 1)):  # 34-bit time base wrapped (~4.8 h)
-                state[1] += 1
-            th = nth + (state[1] << 34)
-        elif typ == 0xA:
-            tt[m] = th | ((w >> 22) & 0x3F)
-            tv[m] = w & 1
-            tid[m] = (w >> 8) & 0x1F
-            m += 1
-        elif typ == 0xE or typ == 0xF or typ == 0xD:
-            pass
-        else:
-            bad = i
-            break
-    state[0] = th
-    return x[:k], y[:k], t[:k], p[:k], tt[:m], tv[:m], tid[:m], bad
 
 
 # index of the set bit of a power of two below 2^32, via a de Bruijn sequence
@@ -234,14 +188,20 @@ def _popcount32(v):
 
 
 @numba.njit(cache=True, nogil=True)
-def _decode_evt21(words, state):
+def _decode_evt2_family(words, state, wide):
+    """EVT 2.0 (``wide=False``: uint32 words, one event each) and EVT 2.1 (``wide=True``: uint64
+    words whose high half has the EVT 2.0 layout with x aligned to 32 and whose low half is a valid
+    mask of 32 pixels). Both share the 4-bit type, the 6-bit time LSBs and 28-bit TIME_HIGH."""
     n = words.shape[0]
-    cap = 0
-    for i in range(n):  # exact output size: popcount of the valid masks of CD words
-        w = np.int64(words[i])
-        typ = (w >> 60) & 0xF
-        if typ == 0 or typ == 1:
-            cap += _popcount32(w & 0xFFFFFFFF)
+    if wide:
+        cap = 0
+        for i in range(n):  # exact output size: popcount of the valid masks of CD words
+            w = np.int64(words[i])
+            typ = (w >> 60) & 0xF
+            if typ == 0 or typ == 1:
+                cap += _popcount32(w & 0xFFFFFFFF)
+    else:
+        cap = n
     x = np.empty(cap, np.uint16)
     y = np.empty(cap, np.uint16)
     t = np.empty(cap, np.int64)
@@ -254,15 +214,19 @@ def _decode_evt21(words, state):
     m = 0
     bad = -1
     for i in range(n):
-        w = words[i]
-        typ = np.int64(w >> np.uint64(60))
-        hi = np.int64(w >> np.uint64(32))
+        w = np.int64(words[i])
+        if wide:
+            hi = (w >> 32) & 0xFFFFFFFF
+            v = w & 0xFFFFFFFF
+        else:
+            hi = w
+            v = 1
+        typ = hi >> 28
         if typ == 0 or typ == 1:
             ts = th | ((hi >> 22) & 0x3F)
             bx = (hi >> 11) & 0x7FF
             yy = hi & 0x7FF
             pol = 1 if typ == 1 else -1
-            v = np.int64(w & np.uint64(0xFFFFFFFF))
             while v:
                 low = v & -v
                 x[k] = bx + _DEBRUIJN[((low * 0x077CB531) >> 27) & 31]
@@ -273,7 +237,7 @@ def _decode_evt21(words, state):
                 v ^= low
         elif typ == 0x8:
             nth = (hi & 0xFFFFFFF) << 6
-            if nth + (1 << 33) < (th & ((1 << 34) - 1)):
+            if nth + (1 << 33) < (th & ((1 << 34) - 1)):  # 34-bit time base wrapped (~4.8 h)
                 state[1] += 1
             th = nth + (state[1] << 34)
         elif typ == 0xA:
@@ -281,7 +245,7 @@ def _decode_evt21(words, state):
             tv[m] = hi & 1
             tid[m] = (hi >> 8) & 0x1F
             m += 1
-        elif typ == 0xE or typ == 0xF:
+        elif typ == 0xE or typ == 0xF or (typ == 0xD and not wide):  # others, continued, IMU (EVT 2.0)
             pass
         else:
             bad = i
