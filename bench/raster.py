@@ -6,6 +6,10 @@ alphas with gradients for means, quats, scales, opacities, colours and viewmats.
 
     .venv/bin/python bench/raster.py                 # full table, JSON to bench/results/raster.json
     .venv/bin/python bench/raster.py --quick         # only 30k @ 320x180 (the goal) + its torch baseline
+
+Per-stage breakdown (projection, binning, compositing forward / backward, reduction; wall and
+process-CPU ms): ``bench/raster_profile.py`` (run it with ``NUMBA_NUM_THREADS=1`` to compare variants
+on a shared machine).
 """
 
 from __future__ import annotations

@@ -155,7 +155,12 @@ def project_fwd(means, quats, scales, opacities, viewmats, Ks, width, height, ep
                 cov2ds[c, n, 2] = s11
 
 
-@nb.njit(parallel=True, **_JIT)
+# The backward only produces gradients, so it may reassociate and contract (no nnan/ninf: its
+# branches keep IEEE comparisons); the forward stays strict, its radii are integer-rounded.
+_FM = {"reassoc", "contract", "nsz", "arcp"}
+
+
+@nb.njit(parallel=True, fastmath=_FM, **_JIT)
 def project_bwd(means, quats, scales, viewmats, Ks, width, height, eps2d, radii, conics, comps,
                 v_means2d, v_depths, v_conics, v_comps, has_comp,
                 v_means, v_quats, v_scales, v_view_parts):

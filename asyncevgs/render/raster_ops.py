@@ -28,7 +28,7 @@ class Binning:
     counts: np.ndarray  # [C*N] int32 tiles touched per Gaussian
     gstart: np.ndarray  # [C*N + 1] int64 prefix sum of counts
     isect_pos: np.ndarray  # [n_isect] int64: position in flat_ids of Gaussian g's k-th tile
-    yext: np.ndarray  # [C*N] float32/64 half-height of the alpha >= 1/255 ellipse (-1: invisible)
+    ext: np.ndarray  # [C*N, 2] float32/64 half-width, half-height of the alpha >= 1/255 ellipse (-1: invisible)
     tile_width: int
     tile_height: int
 
@@ -47,25 +47,34 @@ def bin_gaussians(means2d: np.ndarray, conics: np.ndarray, opacities: np.ndarray
     co = conics.reshape(C * N, 3)
     op = opacities.reshape(C * N)
     ra = radii.reshape(C * N, 2)
+    caps = np.empty(C * N, np.int64)
+    kc.box_sizes(m2, ra, tile_size, width, height, caps)
+    bstart = np.empty(C * N + 1, np.int64)
+    bstart[0] = 0
+    np.cumsum(caps, out=bstart[1:])
+    scratch = np.empty(int(bstart[-1]), np.int64)
     counts = np.empty(C * N, np.int32)
-    kc.count_tiles(m2, co, op, ra, tile_size, width, height, counts)
-    gstart = np.zeros(C * N + 1, np.int64)
+    ext = np.empty((C * N, 2), conics.dtype)
+    kc.list_tiles(m2, co, op, ra, tile_size, width, height, N, bstart, scratch, counts, ext)
+    gstart = np.empty(C * N + 1, np.int64)
+    gstart[0] = 0
     np.cumsum(counts, out=gstart[1:])
     g_tiles = np.empty(int(gstart[-1]), np.int64)
-    kc.list_tiles(m2, co, op, ra, tile_size, width, height, N, gstart, g_tiles)
-    orders = []
-    for c in range(C):
-        vis = np.flatnonzero(counts[c * N:(c + 1) * N])
-        orders.append(c * N + vis[np.argsort(depths[c, vis], kind="stable")])
-    order = np.concatenate(orders) if orders else np.zeros(0, np.int64)
+    kc.compact_tiles(scratch, bstart, counts, gstart, g_tiles)
+    if depths.dtype == np.float32:
+        order = kc.depth_order(np.ascontiguousarray(depths).reshape(C * N).view(np.uint32), counts, C, N)
+    else:
+        orders = []
+        for c in range(C):
+            vis = np.flatnonzero(counts[c * N:(c + 1) * N])
+            orders.append(c * N + vis[np.argsort(depths[c, vis], kind="stable")])
+        order = np.concatenate(orders).astype(np.int64) if orders else np.zeros(0, np.int64)
     n_tot = C * th * tw
     tile_offsets = np.empty(n_tot + 1, np.int64)
     flat_ids = np.empty(len(g_tiles), np.int32)
     isect_pos = np.empty(len(g_tiles), np.int64)
-    kc.sort_into_tiles(order.astype(np.int64), gstart, g_tiles, n_tot, tile_offsets, flat_ids, isect_pos)
-    yext = np.empty(C * N, conics.dtype)
-    kc.y_extents(co, op, ra, yext)
-    return Binning(tile_offsets, flat_ids, counts, gstart, isect_pos, yext, tw, th)
+    kc.sort_into_tiles(order, gstart, g_tiles, n_tot, tile_offsets, flat_ids, isect_pos)
+    return Binning(tile_offsets, flat_ids, counts, gstart, isect_pos, ext, tw, th)
 
 
 def _np(t: Tensor, dtype=None) -> np.ndarray:
@@ -92,7 +101,7 @@ class _RasterFn(torch.autograd.Function):
         out_c = np.empty((C, height, width, D), npd)
         out_T = np.empty((C, height, width), npd)
         out_last = np.empty((C, height, width), np.int32)
-        kc.raster_fwd(m2, co, cl, op, binning.yext, bg, use_bg, binning.tile_offsets, binning.flat_ids, width, height,
+        kc.raster_fwd(m2, co, cl, op, binning.ext, bg, use_bg, binning.tile_offsets, binning.flat_ids, width, height,
                       tile_size, _consts(npd), out_c, out_T, out_last)
         ctx.np_in = (m2, co, cl, op, bg, use_bg)
         ctx.np_out = (out_T, out_last)
@@ -114,22 +123,23 @@ class _RasterFn(torch.autograd.Function):
         vc = _np(v_colors, v_colors.dtype if v_colors.dtype in (torch.float32, torch.float64) else None)
         vc = vc.astype(npd, copy=False)
         va = _np(v_alphas).astype(npd, copy=False).reshape(C, height, width)
-        isect = np.zeros((len(b.flat_ids), kc.N_FIXED + D), npd)
-        kc.raster_bwd(m2, co, cl, op, b.yext, bg, use_bg, b.tile_offsets, b.flat_ids, width, height, tile_size,
-                      _consts(npd), out_T, out_last, vc, va, isect)
-        per_g = np.empty((C * N, kc.N_FIXED + D), npd)
-        kc.reduce_isect_grads(isect, b.isect_pos, b.gstart, per_g)
-        per_g = torch.from_numpy(per_g).reshape(C, N, kc.N_FIXED + D)
-        v_means2d = per_g[..., 0:2].contiguous()
-        v_conics = per_g[..., 2:5].contiguous()
-        v_opac = per_g[..., 5].contiguous()
-        v_cols = per_g[..., kc.N_FIXED:].contiguous()
+        isect = np.empty((len(b.flat_ids), kc.N_FIXED + D), npd)  # raster_bwd writes every row
+        kc.raster_bwd(m2, co, cl, op, b.ext, bg, use_bg, b.tile_offsets, b.flat_ids, width, height, tile_size,
+                      _consts(npd), out_T, out_last, vc, va, bool(absgrad), isect)
+        v_means2d = np.empty((C, N, 2), npd)
+        v_conics = np.empty((C, N, 3), npd)
+        v_opac = np.empty((C, N), npd)
+        v_abs = np.empty((C, N, 2), npd)
+        v_cols = np.empty((C, N, D), npd)
+        kc.reduce_isect_grads(isect, b.isect_pos, b.gstart, v_means2d.reshape(C * N, 2), v_conics.reshape(C * N, 3),
+                              v_opac.reshape(C * N), v_abs.reshape(C * N, 2), v_cols.reshape(C * N, D))
         v_bg = None
         if use_bg and ctx.needs_input_grad[4]:
             v_bg = torch.from_numpy(np.einsum("chw,chwd->cd", out_T.astype(np.float64), vc.astype(np.float64)).astype(npd))
         if absgrad and ctx.means2d_ref is not None:
-            ctx.means2d_ref.absgrad = per_g[..., 6:8].contiguous()
-        return v_means2d, v_conics, v_cols, v_opac, v_bg, None, None, None, None, None
+            ctx.means2d_ref.absgrad = torch.from_numpy(v_abs)
+        return (torch.from_numpy(v_means2d), torch.from_numpy(v_conics), torch.from_numpy(v_cols),
+                torch.from_numpy(v_opac), v_bg, None, None, None, None, None)
 
 
 def rasterize_numba(means2d: Tensor, conics: Tensor, colors: Tensor, opacities: Tensor,

@@ -170,3 +170,23 @@ def test_elongated_gaussians_tile_culling(dense) -> None:
     lo = torch.minimum(torch.floor((m2 - r) / 16).clamp(min=0), lim)
     boxes = (hi - lo).clamp(min=0).prod(-1) * (r > 0).all(-1)
     assert int(meta["tiles_per_gauss"].sum()) < int(boxes.sum())
+
+
+def test_radix_depth_order_matches_stable_argsort() -> None:
+    """The float32 binning sorts depths with a radix sort: same order as numpy's stable argsort."""
+    import numpy as np
+
+    from asyncevgs.render import kernels_cpu as kc
+
+    rng = np.random.default_rng(0)
+    C, N = 3, 4000
+    d = (rng.normal(size=(C, N)) * 10).astype(np.float32)
+    d[:, ::7] = d[:, 3:4]  # ties
+    d[0, :50], d[0, 50:100], d[1, :10] = 0.0, -0.0, np.float32(1e-40)  # signed zeros, subnormals
+    counts = (rng.random(C * N) < 0.7).astype(np.int32)
+    order = kc.depth_order(d.reshape(-1).view(np.uint32), counts, C, N)
+    ref = []
+    for c in range(C):
+        vis = np.flatnonzero(counts[c * N:(c + 1) * N])
+        ref.append(c * N + vis[np.argsort(d[c, vis], kind="stable")])
+    assert np.array_equal(order, np.concatenate(ref))
