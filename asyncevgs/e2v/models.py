@@ -49,64 +49,57 @@ def _activation(name: str | None):
     raise InputError(f"unknown activation {name!r} (relu | sigmoid | tanh | None)")
 
 
-class ConvLayer(nn.Module):
+class _NormAct(nn.Module):
+    """Shared tail of rpg_e2vid's conv layers: optional ``norm_layer`` (BN / IN) then activation.
+
+    Attribute names are the released checkpoints' (``norm_layer``); subclasses add their conv."""
+
+    def __init__(self, cout: int, activation: str | None, norm: str | None):
+        super().__init__()
+        self.norm = _norm_of(norm)
+        self.act = _activation(activation)
+        if self.norm == "BN":
+            self.norm_layer = nn.BatchNorm2d(cout)
+        elif self.norm == "IN":
+            self.norm_layer = nn.InstanceNorm2d(cout, track_running_stats=True)
+
+    def _finish(self, out: torch.Tensor) -> torch.Tensor:
+        if self.norm is not None:
+            out = self.norm_layer(out)
+        return self.act(out) if self.act is not None else out
+
+
+class ConvLayer(_NormAct):
     """conv2d -> optional norm_layer -> activation (rpg_e2vid ``ConvLayer``)."""
 
     def __init__(self, cin: int, cout: int, kernel_size: int, stride: int = 1, padding: int = 0, activation: str | None = "relu", norm: str | None = None):
-        super().__init__()
-        self.norm = _norm_of(norm)
+        super().__init__(cout, activation, norm)
         self.conv2d = nn.Conv2d(cin, cout, kernel_size, stride, padding, bias=self.norm != "BN")
-        self.act = _activation(activation)
-        if self.norm == "BN":
-            self.norm_layer = nn.BatchNorm2d(cout)
-        elif self.norm == "IN":
-            self.norm_layer = nn.InstanceNorm2d(cout, track_running_stats=True)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        out = self.conv2d(x)
-        if self.norm is not None:
-            out = self.norm_layer(out)
-        return self.act(out) if self.act is not None else out
+        return self._finish(self.conv2d(x))
 
 
-class TransposedConvLayer(nn.Module):
+class TransposedConvLayer(_NormAct):
     """Stride-2 transposed conv (output_padding 1, so H -> 2H) -> norm -> activation."""
 
     def __init__(self, cin: int, cout: int, kernel_size: int, padding: int = 0, activation: str | None = "relu", norm: str | None = None):
-        super().__init__()
-        self.norm = _norm_of(norm)
+        super().__init__(cout, activation, norm)
         self.transposed_conv2d = nn.ConvTranspose2d(cin, cout, kernel_size, stride=2, padding=padding, output_padding=1, bias=self.norm != "BN")
-        self.act = _activation(activation)
-        if self.norm == "BN":
-            self.norm_layer = nn.BatchNorm2d(cout)
-        elif self.norm == "IN":
-            self.norm_layer = nn.InstanceNorm2d(cout, track_running_stats=True)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        out = self.transposed_conv2d(x)
-        if self.norm is not None:
-            out = self.norm_layer(out)
-        return self.act(out) if self.act is not None else out
+        return self._finish(self.transposed_conv2d(x))
 
 
-class UpsampleConvLayer(nn.Module):
+class UpsampleConvLayer(_NormAct):
     """Bilinear x2 upsampling -> conv -> norm -> activation."""
 
     def __init__(self, cin: int, cout: int, kernel_size: int, stride: int = 1, padding: int = 0, activation: str | None = "relu", norm: str | None = None):
-        super().__init__()
-        self.norm = _norm_of(norm)
+        super().__init__(cout, activation, norm)
         self.conv2d = nn.Conv2d(cin, cout, kernel_size, stride, padding, bias=self.norm != "BN")
-        self.act = _activation(activation)
-        if self.norm == "BN":
-            self.norm_layer = nn.BatchNorm2d(cout)
-        elif self.norm == "IN":
-            self.norm_layer = nn.InstanceNorm2d(cout, track_running_stats=True)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        out = self.conv2d(F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False))
-        if self.norm is not None:
-            out = self.norm_layer(out)
-        return self.act(out) if self.act is not None else out
+        return self._finish(self.conv2d(F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)))
 
 
 class ConvLSTM(nn.Module):
