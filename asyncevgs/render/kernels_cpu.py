@@ -625,6 +625,33 @@ def reduce_isect_grads(isect_grads, isect_pos, gstart, v_means2d, v_conics, v_op
     D = isect_grads.shape[1] - N_FIXED
     for g in nb.prange(v_opac.shape[0]):
         a0 = a1 = a2 = a3 = a4 = a5 = a6 = a7 = isect_grads.dtype.type(0.0)  # working dtype
+        if D == 3:  # RGB: colour sums in registers too (same order of additions)
+            b0 = b1 = b2 = isect_grads.dtype.type(0.0)
+            for k in range(gstart[g], gstart[g + 1]):
+                pos = isect_pos[k]
+                a0 += isect_grads[pos, 0]
+                a1 += isect_grads[pos, 1]
+                a2 += isect_grads[pos, 2]
+                a3 += isect_grads[pos, 3]
+                a4 += isect_grads[pos, 4]
+                a5 += isect_grads[pos, 5]
+                a6 += isect_grads[pos, 6]
+                a7 += isect_grads[pos, 7]
+                b0 += isect_grads[pos, N_FIXED]
+                b1 += isect_grads[pos, N_FIXED + 1]
+                b2 += isect_grads[pos, N_FIXED + 2]
+            v_colors[g, 0] = b0
+            v_colors[g, 1] = b1
+            v_colors[g, 2] = b2
+            v_means2d[g, 0] = a0
+            v_means2d[g, 1] = a1
+            v_conics[g, 0] = a2
+            v_conics[g, 1] = a3
+            v_conics[g, 2] = a4
+            v_opac[g] = a5
+            v_abs[g, 0] = a6
+            v_abs[g, 1] = a7
+            continue
         for m in range(D):
             v_colors[g, m] = 0.0
         for k in range(gstart[g], gstart[g + 1]):

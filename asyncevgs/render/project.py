@@ -93,14 +93,14 @@ class _ProjectFn(torch.autograd.Function):
         dt = means.dtype
         npd = {torch.float32: np.float32, torch.float64: np.float64}[dt]
         a = [t.detach().contiguous().numpy() for t in (means, quats, scales, opacities, viewmats, Ks)]
-        radii = np.zeros((C, N, 2), np.int32)
-        means2d = np.zeros((C, N, 2), npd)
-        depths = np.zeros((C, N), npd)
-        conics = np.zeros((C, N, 3), npd)
-        comps = np.zeros((C, N), npd)
-        cov2d = np.zeros((C, N, 3), npd)
+        # project_fwd writes every entry of its outputs
+        radii = np.empty((C, N, 2), np.int32)
+        means2d = np.empty((C, N, 2), npd)
+        depths = np.empty((C, N), npd)
+        conics = np.empty((C, N, 3), npd)
+        comps = np.empty((C, N), npd)
         kp.project_fwd(*a, int(width), int(height), float(eps2d), float(near), float(far),
-                       float(radius_clip), bool(antialiased), radii, means2d, depths, conics, comps, cov2d)
+                       float(radius_clip), bool(antialiased), radii, means2d, depths, conics, comps)
         out = [torch.from_numpy(x) for x in (radii, means2d, depths, conics, comps)]
         ctx.save_for_backward(means, quats, scales, viewmats, Ks)
         ctx.np_out = (radii, conics, comps)
