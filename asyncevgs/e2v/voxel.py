@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from asyncevgs.errors import InputError
-from asyncevgs.events.base import Events
+from asyncevgs.events.base import Events, rechunk_by_count, rechunk_by_time
 
 DEFAULT_BINS = 5  # E2VID / FireNet checkpoints are trained with 5 bins
 DEFAULT_EVENTS_PER_PIXEL = 0.35  # window size N = 0.35 * W * H events (paper / E2VID default)
@@ -99,49 +99,21 @@ def iter_windows(chunks: Iterator[Events], spec: WindowSpec, width: int, height:
     ``t_start`` (default: the first event) and empty windows are yielded too. Memory: one window.
     """
     if spec.mode == "count":
-        n = spec.resolved_count(width, height)
-        buf: list[Events] = []
-        have = 0
         t0 = t_start
-        for ev in chunks:
-            if len(ev) == 0:
-                continue
-            if t0 is None:
-                t0 = int(ev.t[0])
-            buf.append(ev)
-            have += len(ev)
-            while have >= n:
-                cat = Events.concatenate(buf)
-                win, rest = cat[:n], cat[n:]
-                t1 = int(win.t[-1]) + 1
-                yield win, t0, t1
-                t0 = t1
-                buf, have = ([rest] if len(rest) else []), len(rest)
-        if have:
-            cat = Events.concatenate(buf)
-            yield cat, int(t0 if t0 is not None else cat.t[0]), int(cat.t[-1]) + 1
+        for win in rechunk_by_count(chunks, spec.resolved_count(width, height)):
+            t0 = int(win.t[0]) if t0 is None else t0
+            t1 = int(win.t[-1]) + 1
+            yield win, t0, t1
+            t0 = t1
     elif spec.mode == "duration":
         if spec.window_us is None or spec.window_us <= 0:
             raise InputError(f"duration windows need a positive window_us, got {spec.window_us}")
         dt = int(spec.window_us)
         start = t_start
-        buf = []
-        for ev in chunks:
-            if len(ev) == 0:
-                continue
-            if start is None:
-                start = int(ev.t[0])
-            buf.append(ev)
-            while int(ev.t[-1]) >= start + dt:
-                cat = Events.concatenate(buf)
-                k = int(np.searchsorted(cat.t, start + dt, side="left"))
-                yield cat[:k], start, start + dt
-                buf = [cat[k:]]
-                start += dt
-        if start is not None:
-            cat = Events.concatenate(buf)
-            if len(cat):
-                yield cat, start, start + dt
+        for win in rechunk_by_time(chunks, dt, t_start):
+            start = int(win.t[0]) if start is None else start  # the first window opens at the first event
+            yield win, start, start + dt
+            start += dt
     else:
         raise InputError(f"unknown window mode {spec.mode!r} (count | duration)")
 

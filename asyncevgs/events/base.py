@@ -161,9 +161,9 @@ class EventReader(abc.ABC):
             raise InputError("chunks(): n and dt_us must be positive")
         src = self._bounded(t0, t1)
         if n is not None:
-            yield from _rechunk_by_count(src, n)
+            yield from rechunk_by_count(src, n)
         elif dt_us is not None:
-            yield from _rechunk_by_time(src, dt_us, t0, t1)
+            yield from rechunk_by_time(src, dt_us, t0, t1)
         else:
             yield from src
 
@@ -204,10 +204,13 @@ class EventReader(abc.ABC):
         """Release file handles (formats that keep one open override this)."""
 
 
-def _rechunk_by_count(src: Iterator[Events], n: int) -> Iterator[Events]:
+def rechunk_by_count(src: Iterator[Events], n: int) -> Iterator[Events]:
+    """Sorted batches of any size -> batches of exactly ``n`` events (the last one shorter)."""
     buf: list[Events] = []
     have = 0
     for ev in src:
+        if len(ev) == 0:
+            continue
         buf.append(ev)
         have += len(ev)
         while have >= n:
@@ -219,11 +222,15 @@ def _rechunk_by_count(src: Iterator[Events], n: int) -> Iterator[Events]:
         yield Events.concatenate(buf)
 
 
-def _rechunk_by_time(src: Iterator[Events], dt_us: int, t0: int | None, t1: int | None) -> Iterator[Events]:
-    """Consecutive windows [start + k dt, start + (k+1) dt); empty windows are yielded as empty batches."""
+def rechunk_by_time(src: Iterator[Events], dt_us: int, t0: int | None = None, t1: int | None = None) -> Iterator[Events]:
+    """Sorted batches -> consecutive windows [start + k dt, start + (k+1) dt), start = ``t0`` or the first
+    event; empty windows are yielded as empty batches. Without ``t1`` the last, partial window is
+    yielded only if it holds events; with ``t1`` windows run up to ``t1``."""
     buf: list[Events] = []
     start = t0
     for ev in src:
+        if len(ev) == 0:
+            continue
         if start is None:
             start = int(ev.t[0])
         buf.append(ev)
