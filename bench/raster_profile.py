@@ -23,6 +23,7 @@ def main() -> int:
     ap.add_argument("--size", default="320x180")
     ap.add_argument("--repeats", type=int, default=15)
     a = ap.parse_args()
+    import numba
     import numpy as np
     import torch
 
@@ -55,21 +56,22 @@ def main() -> int:
         return r
 
     cs = _consts(np.float32)
+    nw = numba.get_num_threads()
     for _ in range(a.repeats):
         b = t("bin", lambda: bin_gaussians(m2[None], co[None], op[None], ra, de, w, h, 16))
         oc = np.empty((1, h, w, D), np.float32)
         oT = np.empty((1, h, w), np.float32)
         oL = np.empty((1, h, w), np.int32)
         bg = np.zeros((1, D), np.float32)
-        t("raster_fwd", lambda: kc.raster_fwd(m2, co, cl, op, b.ext, bg, False, b.tile_offsets, b.flat_ids, w, h, 16,
-                                              cs, oc, oT, oL))
+        t("raster_fwd", lambda: kc.raster_fwd(m2, co, cl, op, bg, False, b.tile_offsets, b.flat_ids, b.isect_rows,
+                                              w, h, 16, cs, oc, oT, oL, nw))
         vc = np.ones((1, h, w, D), np.float32)
         va = np.full((1, h, w), 0.5, np.float32)
 
         def bwd():
             isect = np.empty((len(b.flat_ids), kc.N_FIXED + D), np.float32)
-            kc.raster_bwd(m2, co, cl, op, b.ext, bg, False, b.tile_offsets, b.flat_ids, w, h, 16, cs, oT, oL, vc, va, False,
-                          isect)
+            kc.raster_bwd(m2, co, cl, op, bg, False, b.tile_offsets, b.flat_ids, b.isect_rows, w, h, 16, cs, oT, oL,
+                          vc, va, False, isect, nw)
             return isect
         isect = t("raster_bwd", bwd)
         G = m2.shape[0]

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import torch
 from torch import Tensor
 
+from asyncevgs.render import kernels_bin as kb
 from asyncevgs.render import kernels_cpu as kc
 
 ALPHA_MAX = 0.999
@@ -25,10 +27,10 @@ class Binning:
 
     tile_offsets: np.ndarray  # [C*th*tw + 1] int64: tile t owns flat_ids[off[t]:off[t+1]]
     flat_ids: np.ndarray  # [n_isect] int32, front to back within each tile
+    isect_rows: np.ndarray  # [n_isect, ceil(ts/8)] int32: rows i0 | i1 << 16 to composite per column block
     counts: np.ndarray  # [C*N] int32 tiles touched per Gaussian
     gstart: np.ndarray  # [C*N + 1] int64 prefix sum of counts
     isect_pos: np.ndarray  # [n_isect] int64: position in flat_ids of Gaussian g's k-th tile
-    ext: np.ndarray  # [C*N, 2] float32/64 half-width, half-height of the alpha >= 1/255 ellipse (-1: invisible)
     tile_width: int
     tile_height: int
 
@@ -48,21 +50,21 @@ def bin_gaussians(means2d: np.ndarray, conics: np.ndarray, opacities: np.ndarray
     op = opacities.reshape(C * N)
     ra = radii.reshape(C * N, 2)
     caps = np.empty(C * N, np.int64)
-    kc.box_sizes(m2, ra, tile_size, width, height, caps)
+    kb.box_sizes(m2, ra, tile_size, width, height, caps)
     bstart = np.empty(C * N + 1, np.int64)
     bstart[0] = 0
     np.cumsum(caps, out=bstart[1:])
     scratch = np.empty(int(bstart[-1]), np.int64)
+    nbk = (tile_size + kb.HL - 1) // kb.HL
+    scratch_rows = np.empty((len(scratch), nbk), np.int32)
     counts = np.empty(C * N, np.int32)
-    ext = np.empty((C * N, 2), conics.dtype)
-    kc.list_tiles(m2, co, op, ra, tile_size, width, height, N, bstart, scratch, counts, ext)
+    colrows = np.empty((C * N, kb.MAXB, 2), np.int32)
+    kb.list_tiles(m2, co, op, ra, tile_size, width, height, N, bstart, scratch, scratch_rows, counts, colrows)
     gstart = np.empty(C * N + 1, np.int64)
     gstart[0] = 0
     np.cumsum(counts, out=gstart[1:])
-    g_tiles = np.empty(int(gstart[-1]), np.int64)
-    kc.compact_tiles(scratch, bstart, counts, gstart, g_tiles)
     if depths.dtype == np.float32:
-        order = kc.depth_order(np.ascontiguousarray(depths).reshape(C * N).view(np.uint32), counts, C, N)
+        order = kb.depth_order(np.ascontiguousarray(depths).reshape(C * N).view(np.uint32), counts, C, N)
     else:
         orders = []
         for c in range(C):
@@ -70,11 +72,14 @@ def bin_gaussians(means2d: np.ndarray, conics: np.ndarray, opacities: np.ndarray
             orders.append(c * N + vis[np.argsort(depths[c, vis], kind="stable")])
         order = np.concatenate(orders).astype(np.int64) if orders else np.zeros(0, np.int64)
     n_tot = C * th * tw
+    n_isect = int(gstart[-1])
     tile_offsets = np.empty(n_tot + 1, np.int64)
-    flat_ids = np.empty(len(g_tiles), np.int32)
-    isect_pos = np.empty(len(g_tiles), np.int64)
-    kc.sort_into_tiles(order, gstart, g_tiles, n_tot, tile_offsets, flat_ids, isect_pos)
-    return Binning(tile_offsets, flat_ids, counts, gstart, isect_pos, ext, tw, th)
+    flat_ids = np.empty(n_isect, np.int32)
+    isect_rows = np.empty((n_isect, nbk), np.int32)
+    isect_pos = np.empty(n_isect, np.int64)
+    kb.sort_into_tiles(order, bstart, scratch, scratch_rows, counts, gstart, n_tot, tile_offsets, flat_ids, isect_rows,
+                       isect_pos, numba.get_num_threads())
+    return Binning(tile_offsets, flat_ids, isect_rows, counts, gstart, isect_pos, tw, th)
 
 
 def _np(t: Tensor, dtype=None) -> np.ndarray:
@@ -101,8 +106,8 @@ class _RasterFn(torch.autograd.Function):
         out_c = np.empty((C, height, width, D), npd)
         out_T = np.empty((C, height, width), npd)
         out_last = np.empty((C, height, width), np.int32)
-        kc.raster_fwd(m2, co, cl, op, binning.ext, bg, use_bg, binning.tile_offsets, binning.flat_ids, width, height,
-                      tile_size, _consts(npd), out_c, out_T, out_last)
+        kc.raster_fwd(m2, co, cl, op, bg, use_bg, binning.tile_offsets, binning.flat_ids, binning.isect_rows, width,
+                      height, tile_size, _consts(npd), out_c, out_T, out_last, numba.get_num_threads())
         ctx.np_in = (m2, co, cl, op, bg, use_bg)
         ctx.np_out = (out_T, out_last)
         ctx.binning = binning
@@ -124,8 +129,8 @@ class _RasterFn(torch.autograd.Function):
         vc = vc.astype(npd, copy=False)
         va = _np(v_alphas).astype(npd, copy=False).reshape(C, height, width)
         isect = np.empty((len(b.flat_ids), kc.N_FIXED + D), npd)  # raster_bwd writes every row
-        kc.raster_bwd(m2, co, cl, op, b.ext, bg, use_bg, b.tile_offsets, b.flat_ids, width, height, tile_size,
-                      _consts(npd), out_T, out_last, vc, va, bool(absgrad), isect)
+        kc.raster_bwd(m2, co, cl, op, bg, use_bg, b.tile_offsets, b.flat_ids, b.isect_rows, width, height, tile_size,
+                      _consts(npd), out_T, out_last, vc, va, bool(absgrad), isect, numba.get_num_threads())
         v_means2d = np.empty((C, N, 2), npd)
         v_conics = np.empty((C, N, 3), npd)
         v_opac = np.empty((C, N), npd)

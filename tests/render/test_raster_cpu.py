@@ -137,9 +137,31 @@ def test_deterministic_float32() -> None:
         assert torch.equal(a, b)
 
 
+def test_same_bytes_for_any_thread_count() -> None:
+    """Tiles are dealt to workers round robin and gradients reduced in a fixed order: one thread
+    and all threads give identical bytes (images, absgrad and every input gradient)."""
+    import numba
+
+    def run() -> list:
+        s = make_scene(11, n=2000, n_cameras=2, width=96, height=64, dtype=torch.float32)
+        col, alp, meta = _render(s, absgrad=True)
+        g = _grads(s, (col, alp))
+        return [col, alp, meta["means2d"].absgrad] + [g[k] for k in INPUTS]
+
+    n = numba.get_num_threads()
+    many = run()
+    numba.set_num_threads(1)
+    try:
+        one = run()
+    finally:
+        numba.set_num_threads(n)
+    for a, b in zip(many, one):
+        assert a.detach().numpy().tobytes() == b.detach().numpy().tobytes()
+
+
 def test_odd_tile_size_and_image_size() -> None:
     outs = []
-    for backend, ts in (("numba", 8), ("numba", 16), ("torch", 16)):
+    for backend, ts in (("numba", 8), ("numba", 16), ("numba", 12), ("torch", 16)):  # 12: not a multiple of 8
         s = make_scene(9, n=40, n_cameras=1, width=37, height=23)
         col, alp, _ = _render(s, tile_size=ts, backend=backend)
         outs.append((col, _grads(s, (col, alp))))
@@ -176,7 +198,7 @@ def test_radix_depth_order_matches_stable_argsort() -> None:
     """The float32 binning sorts depths with a radix sort: same order as numpy's stable argsort."""
     import numpy as np
 
-    from asyncevgs.render import kernels_cpu as kc
+    from asyncevgs.render import kernels_bin as kb
 
     rng = np.random.default_rng(0)
     C, N = 3, 4000
@@ -184,7 +206,7 @@ def test_radix_depth_order_matches_stable_argsort() -> None:
     d[:, ::7] = d[:, 3:4]  # ties
     d[0, :50], d[0, 50:100], d[1, :10] = 0.0, -0.0, np.float32(1e-40)  # signed zeros, subnormals
     counts = (rng.random(C * N) < 0.7).astype(np.int32)
-    order = kc.depth_order(d.reshape(-1).view(np.uint32), counts, C, N)
+    order = kb.depth_order(d.reshape(-1).view(np.uint32), counts, C, N)
     ref = []
     for c in range(C):
         vis = np.flatnonzero(counts[c * N:(c + 1) * N])
