@@ -28,6 +28,7 @@ class Simulate:
     contrast: float = 0.2  # mean event contrast threshold C (log units)
     n_test: int | None = None  # sharp test views (default 8; tiny 2)
     flow_px: float = 0.5  # event sub-frame spacing: max image motion per sample, event pixels (smaller = more honest crossing times, slower)
+    refine: float = 0.5  # per-pixel refinement: re-sample a pixel between sub-frames while its log intensity changes by more than this x C (0 = off)
     overwrite: bool = False  # replace a non-empty output folder
     quiet: bool = False  # no progress bars
 
@@ -46,6 +47,8 @@ class Simulate:
             raise InputError(f"unknown preset {self.preset!r} (known: {', '.join(PRESETS)})")
         if self.severity is not None and self.severity < 0:
             raise InputError("--severity must be >= 0")
+        if not self.refine >= 0:
+            raise InputError("--refine must be >= 0 (0 = off)")
         if not self.rgb_scale > 0 or not self.fps > 0 or not self.flow_px > 0 or (self.duration is not None and not self.duration > 0):
             raise InputError("--rgb-scale, --fps, --flow-px and --duration must be positive")
         cfg = SimConfig.tiny() if self.preset == "tiny" else SimConfig()
@@ -60,6 +63,7 @@ class Simulate:
             noise=self.noise, format=self.format, contrast_threshold=self.contrast, rgb=rgb, event=ev,
             duration_s=cfg.duration_s if self.duration is None else self.duration,
             n_test=cfg.n_test if self.n_test is None else self.n_test, flow_px_per_sample=self.flow_px,
+            refine_log_step=self.refine,
         )  # fmt: skip
         s = simulate(cfg, self.out, overwrite=self.overwrite, progress=not self.quiet)
         st, tm = s["stats"], s["timing"]
@@ -67,7 +71,9 @@ class Simulate:
             f"wrote {self.out}: {st['rgb_frames']} rgb frames (blur {st['blur_px_mean']:.1f} px, exposure "
             f"{st['exposure_s'] * 1e3:.1f} ms), {s['events']:,} events from {s['event_subframes']} sub-frames, "
             f"{st['gt_event_frames']} gt event frames; {tm['total_s']:.1f} s "
-            f"(render rgb {tm['render_rgb_s']:.1f} s, render events {tm['render_events_s']:.1f} s, esim {tm['esim_s']:.1f} s)"
+            f"(render rgb {tm['render_rgb_s']:.1f} s, render events {tm['render_events_s']:.1f} s, refinement "
+            f"{tm['refine_s']:.1f} s, esim {tm['esim_s']:.1f} s); pixel-steps over C after refinement: "
+            f"{st['refined']['frac_dlog_gt_C']:.2%}"
         )
         return 0
 

@@ -23,7 +23,8 @@ Non-idealities (all off in :meth:`EsimConfig.clean`):
 The kernel is numba-compiled and serial (the CPU machines have 2 shared cores); it is a small share of
 the cost next to rendering the sub-frames. Sampling is the caller's job: keep the log change between
 samples below a fraction of C (:meth:`EventSimulator.max_log_change` measures it) so that linear
-interpolation of crossing times is honest.
+interpolation of crossing times is honest. :meth:`EventSimulator.step_with_samples` takes extra samples
+of single pixels inside a step (asyncevgs.synth.refine bisects only the pixels that change too much).
 """
 
 from __future__ import annotations
@@ -94,8 +95,13 @@ class EsimConfig:
 
 @numba.njit(cache=True, nogil=True)
 def _esim_kernel(
-    L0: np.ndarray,  # [P] float64 log level at t0 (filtered)
-    L1: np.ndarray,  # [P] float64 log level at t1 (filtered)
+    lp: np.ndarray,  # [P] float64 (filtered) log level at t0
+    L1: np.ndarray,  # [P] float64 unfiltered log level of the sample at t1
+    a1: np.ndarray,  # [P] float64 low-pass step weight of the sample at t1 (see _lowpass_alpha; unused if cutoff off)
+    start: np.ndarray,  # [P + 1] int64: pixel i's extra samples inside (t0, t1) are sub_*[start[i]:start[i + 1]]
+    sub_t: np.ndarray,  # [M] float64 times (us), increasing within a pixel
+    sub_L: np.ndarray,  # [M] float64 unfiltered log levels
+    sub_a: np.ndarray,  # [M] float64 low-pass step weights
     ref: np.ndarray,  # [P] float64 reference level at t0, updated in place to its value at t1
     last_t: np.ndarray,  # [P] float64 time of last emitted event (us), updated in place
     c_on: np.ndarray,  # [P] float64
@@ -104,66 +110,90 @@ def _esim_kernel(
     t0: float,
     t1: float,
     refractory: float,
+    lowpass: bool,  # photoreceptor low-pass on
+    lp_out: np.ndarray,  # [P] float64 (filtered) log level at t1, written
     out_idx: np.ndarray,  # [cap] int64 pixel index
     out_t: np.ndarray,  # [cap] float64 time (us)
     out_p: np.ndarray,  # [cap] int8
 ) -> int:
-    """Emit the crossings of every pixel in (t0, t1]; returns the count (> capacity: nothing is valid)."""
+    """Emit the crossings of every pixel in (t0, t1]; returns the count (> capacity: nothing is valid).
+
+    Each pixel walks its own samples (its extra ones, then the common one at t1); between two samples its
+    log level is linear in time, so per-pixel sample times cost nothing extra here. Events come out
+    pixel-major, in time order within a pixel."""
     cap = out_idx.shape[0]
     n = 0
-    dt = t1 - t0
-    for i in range(L0.shape[0]):
-        leak = leak_per_us[i] * dt
-        # D(tau) = L0 + a tau - r, tau in [0, 1]; the leak lowers the reference linearly, i.e. adds slope.
-        a = L1[i] - L0[i] + leak
+    for i in range(lp.shape[0]):
+        la = lp[i]
+        ta = t0
         r = ref[i]
-        base = L0[i]
         con = c_on[i]
         coff = c_off[i]
         lt = last_t[i]
-        tau = 0.0
-        while True:
-            d = base + a * tau - r
-            if d >= con:
-                pol = 1
-            elif d <= -coff:
-                pol = -1
-            else:
-                if a > 0.0:
-                    tc = (r + con - base) / a
+        for j in range(start[i], start[i + 1] + 1):
+            last = j == start[i + 1]
+            tb = t1 if last else sub_t[j]
+            lb = L1[i] if last else sub_L[j]
+            if lowpass:  # first-order IIR, exact for a piecewise-constant input over dt (weights empty if off)
+                alpha = a1[i] if last else sub_a[j]
+                lb = la + alpha * (lb - la)
+            dt = tb - ta
+            leak = leak_per_us[i] * dt
+            # D(tau) = la + a tau - r, tau in [0, 1]; the leak lowers the reference linearly, i.e. adds slope.
+            a = lb - la + leak
+            tau = 0.0
+            while True:
+                d = la + a * tau - r
+                if d >= con:
                     pol = 1
-                elif a < 0.0:
-                    tc = (r - coff - base) / a
+                elif d <= -coff:
                     pol = -1
                 else:
-                    break
-                if tc > 1.0:
-                    break
-                tau = max(tc, tau)
-            if pol > 0:
-                r += con
-            else:
-                r -= coff
-            te = t0 + tau * dt
-            if te - lt >= refractory:
-                lt = te
-                if n < cap:
-                    out_idx[n] = i
-                    out_t[n] = te
-                    out_p[n] = pol
-                n += 1
-        ref[i] = r - leak
+                    if a > 0.0:
+                        tc = (r + con - la) / a
+                        pol = 1
+                    elif a < 0.0:
+                        tc = (r - coff - la) / a
+                        pol = -1
+                    else:
+                        break
+                    if tc > 1.0:
+                        break
+                    tau = max(tc, tau)
+                if pol > 0:
+                    r += con
+                else:
+                    r -= coff
+                te = ta + tau * dt
+                if te - lt >= refractory:
+                    lt = te
+                    if n < cap:
+                        out_idx[n] = i
+                        out_t[n] = te
+                        out_p[n] = pol
+                    n += 1
+            r -= leak
+            la = lb
+            ta = tb
+        lp_out[i] = la
+        ref[i] = r
         last_t[i] = lt
     return n
 
 
 @numba.njit(cache=True, nogil=True)
-def _lowpass(lp: np.ndarray, L: np.ndarray, intensity: np.ndarray, cutoff_hz: float, dt_s: float) -> None:
-    """In-place first-order IIR on log intensity, exact for a piecewise-constant input over dt."""
-    for i in range(lp.shape[0]):
+def _lowpass_alpha(intensity: np.ndarray, dt_us: np.ndarray, cutoff_hz: float, out: np.ndarray) -> None:
+    """Step weights of the photoreceptor low-pass: ``1 - exp(-2 pi fc dt)``, cutoff ``fc`` scaling with
+    intensity (dark pixels are slower, as in v2e). A separate plain loop: it vectorises, the kernel does not."""
+    for i in range(intensity.shape[0]):
         fc = cutoff_hz * (intensity[i] + 0.1) / 1.1
-        alpha = 1.0 - np.exp(-2.0 * np.pi * fc * dt_s)
-        lp[i] += alpha * (L[i] - lp[i])
+        out[i] = 1.0 - np.exp(-2.0 * np.pi * fc * (dt_us[i] * 1e-6))
+
+
+_NO_PIX = np.zeros(0, np.int64)
+_NO_T = np.zeros(0, np.int64)
+_NO_I = np.zeros(0, np.float64)
+_NO_F = np.zeros(0, np.float64)
 
 
 class EventSimulator:
@@ -196,6 +226,7 @@ class EventSimulator:
         self._buf_t = np.empty(self._cap, np.float64)
         self._buf_p = np.empty(self._cap, np.int8)
         self.n_events = 0  # emitted so far
+        self._no_start = np.zeros(n + 1, np.int64)  # CSR offsets of "no extra samples"
 
     def log_intensity(self, intensity: np.ndarray) -> np.ndarray:
         """``log(I + eps)`` as float64 [P] (I clipped to [0, 1])."""
@@ -214,6 +245,19 @@ class EventSimulator:
 
         Returns the events in (previous t_us, t_us], sorted by t (int64 us, rounded from the
         interpolated crossing time). The first call only sets the state and returns no events."""
+        return self.step_with_samples(intensity, t_us, _NO_PIX, _NO_T, _NO_I)
+
+    def step_with_samples(
+        self, intensity: np.ndarray, t_us: int, pix: np.ndarray, pix_t_us: np.ndarray, pix_intensity: np.ndarray
+    ) -> Events:
+        """:meth:`step`, with extra samples of some pixels inside the interval (adaptive refinement).
+
+        ``pix`` [M] flat pixel indices (``y * width + x``), ``pix_t_us`` [M] int times strictly inside
+        (previous t_us, ``t_us``), ``pix_intensity`` [M] linear intensity; any order, but at most one sample
+        per pixel and time. Each pixel's log level is then linear between its own samples, and leak,
+        low-pass and refractory period follow its own sample times. Stepping every pixel through extra
+        samples at a time t gives the same events and state as a :meth:`step` to t in between (shot noise
+        aside: it is drawn once per call over the whole interval). Events are sorted by t as in :meth:`step`."""
         check_shape("intensity", intensity, (self.height, self.width))
         t_us = int(t_us)
         if not np.all(np.isfinite(intensity)):
@@ -222,6 +266,8 @@ class EventSimulator:
         L = np.log(inten + self.config.eps)
         c = self.config
         if self._lp is None:
+            if len(pix):
+                raise InputError("EventSimulator.step_with_samples: the first call has no interval for extra samples")
             self.t_us = t_us
             self._lp = L.copy()
             self._last_raw = L
@@ -232,21 +278,19 @@ class EventSimulator:
         assert self.t_us is not None
         if t_us < self.t_us:
             raise InputError(f"EventSimulator.step: time goes backwards ({self.t_us} us -> {t_us} us)")
+        start, sub_t, sub_L, sub_I = self._sort_samples(pix, pix_t_us, pix_intensity, t_us)
         self._last_raw = L
         if t_us == self.t_us:
             # No time passes: the sensor jumps to the new level at the next step. Nothing fires.
             return Events.empty()
-        L0 = self._lp
-        if c.cutoff_hz > 0:
-            L1 = L0.copy()
-            _lowpass(L1, L, inten, float(c.cutoff_hz), (t_us - self.t_us) * 1e-6)
-        else:
-            L1 = L
         ref_backup, last_backup = self._ref.copy(), self._last_t.copy()
+        L1 = np.empty_like(L)  # filtered log level at t_us
+        a1, sub_a = self._lowpass_weights(inten, start, sub_t, sub_I, float(t_us))
         while True:
             n = _esim_kernel(
-                L0, L1, self._ref, self._last_t, self.c_on, self.c_off, self.leak_per_us,
-                float(self.t_us), float(t_us), float(c.refractory_us), self._buf_idx, self._buf_t, self._buf_p,
+                self._lp, L, a1, start, sub_t, sub_L, sub_a, self._ref, self._last_t, self.c_on, self.c_off,
+                self.leak_per_us, float(self.t_us), float(t_us), float(c.refractory_us), c.cutoff_hz > 0, L1,
+                self._buf_idx, self._buf_t, self._buf_p,
             )  # fmt: skip
             if n <= self._cap:
                 break
@@ -267,6 +311,58 @@ class EventSimulator:
         self.t_us = t_us
         self.n_events += len(ev)
         return ev
+
+    def _lowpass_weights(
+        self, inten: np.ndarray, start: np.ndarray, sub_t: np.ndarray, sub_I: np.ndarray, t1: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Low-pass step weights of the final samples [P] and of the extra ones [M] (each over its own dt)."""
+        if not self.config.cutoff_hz > 0:
+            return _NO_F, _NO_F
+        t0 = float(self.t_us)
+        dt1 = np.full(inten.shape[0], t1 - t0)
+        dt_sub = np.empty(len(sub_t))
+        if len(sub_t):
+            has = start[1:] > start[:-1]  # pixels with extra samples: their last step starts at their last sample
+            dt1[has] = t1 - sub_t[start[1:][has] - 1]
+            dt_sub[1:] = sub_t[1:] - sub_t[:-1]
+            first = start[:-1][has]
+            dt_sub[first] = sub_t[first] - t0
+        a1, sub_a = np.empty(inten.shape[0]), np.empty(len(sub_t))
+        _lowpass_alpha(inten, dt1, float(self.config.cutoff_hz), a1)
+        _lowpass_alpha(sub_I, dt_sub, float(self.config.cutoff_hz), sub_a)
+        return a1, sub_a
+
+    def _sort_samples(
+        self, pix: np.ndarray, t: np.ndarray, inten: np.ndarray, t1: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Validate extra samples and group them by pixel in time order: (start [P + 1], t, log level, intensity)."""
+        npix = self.width * self.height
+        pix, t, inten = np.asarray(pix).ravel(), np.asarray(t).ravel(), np.asarray(inten).ravel()
+        if not (len(pix) == len(t) == len(inten)):
+            raise InputError(f"EventSimulator.step_with_samples: pix, t, intensity lengths differ ({len(pix)}, {len(t)}, {len(inten)})")
+        if len(pix) == 0:
+            return self._no_start, _NO_F, _NO_F, _NO_F
+        if not (np.issubdtype(pix.dtype, np.integer) and np.issubdtype(t.dtype, np.integer)):
+            raise InputError("EventSimulator.step_with_samples: pixel indices and times must be integers")
+        if pix.min() < 0 or pix.max() >= npix:
+            raise InputError(f"EventSimulator.step_with_samples: pixel index outside [0, {npix})")
+        if t.min() <= self.t_us or t.max() >= t1:
+            raise InputError(f"EventSimulator.step_with_samples: sample times must lie strictly inside ({self.t_us}, {t1}) us")
+        if not np.all(np.isfinite(inten)):
+            raise InputError("EventSimulator.step_with_samples: intensity has NaN or inf")
+        pix, t = pix.astype(np.int64), t.astype(np.int64)
+        span = t1 - self.t_us
+        if span < 2**62 // npix:
+            order = np.argsort(pix * span + (t - self.t_us))  # by pixel, then time: one sort of unique keys
+        else:  # (hours-long steps would overflow the key)
+            order = np.lexsort((t, pix))
+        pix, t = pix[order], t[order]
+        if np.any((np.diff(pix) == 0) & (np.diff(t) == 0)):
+            raise InputError("EventSimulator.step_with_samples: two samples of one pixel at the same time")
+        I = np.clip(inten[order].astype(np.float64), 0.0, 1.0)
+        start = np.zeros(npix + 1, np.int64)
+        np.cumsum(np.bincount(pix, minlength=npix), out=start[1:])
+        return start, t.astype(np.float64), np.log(I + self.config.eps), I
 
     def _add_shot_noise(
         self, idx: np.ndarray, tf: np.ndarray, p: np.ndarray, inten: np.ndarray, L1: np.ndarray, t0: int, t1: int

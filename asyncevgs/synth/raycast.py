@@ -148,14 +148,10 @@ def _bilinear(texels, off, size, u, v, out):
 
 
 @numba.njit(cache=True, inline="always", fastmath=True)
-def _sample(
-    px, py, foot_ss, fx, fy, cx, cy, Rwc, C, active, na, bbox,
-    kind, params, uvscale, density, tex, tint, texels, offsets, sizes, light, ambient, diffuse, background, tmp, tmp2,
-):  # fmt: skip
-    """Trace one ray through image point (px, py); returns (r, g, b, depth z, primitive or -1).
+def _intersect(px, py, fx, fy, cx, cy, Rwc, C, active, na, bbox, kind, params, uvscale):
+    """Closest hit of the ray through image point (px, py) among the ``na`` active primitives.
 
-    ``foot_ss``: the ray stands for 1/foot_ss of the pixel's width (sets the mip footprint)."""
-    L = sizes.shape[0]
+    Returns (depth z, primitive or -1, texture u, v, normal x, y, z facing the ray, ray dx, dy, dz, |d|)."""
     dcx = (px - cx) / fx
     dcy = (py - cy) / fy
     # world direction R^T d_cam, not normalised: the ray parameter t is then the camera depth z
@@ -264,8 +260,32 @@ def _sample(
             nz = (oz + t * dz) / q[3]
             hu = (np.arctan2(nx, nz) / (2 * np.pi) + 0.5) * uvscale[k, 0]
             hv = np.arccos(min(1.0, max(-1.0, -ny))) / np.pi * uvscale[k, 1]
+    return best, hit, hu, hv, nx, ny, nz, dx, dy, dz, dnorm
+
+
+@numba.njit(cache=True, inline="always", fastmath=True)
+def _sample(
+    px, py, foot_ss, fx, fy, cx, cy, Rwc, C, active, na, bbox,
+    kind, params, uvscale, density, tex, tint, texels, offsets, sizes, light, ambient, diffuse, background, tmp, tmp2,
+):  # fmt: skip
+    """Trace one ray through image point (px, py); returns (r, g, b, depth z, primitive or -1).
+
+    ``foot_ss``: the ray stands for 1/foot_ss of the pixel's width (sets the mip footprint)."""
+    best, hit, hu, hv, nx, ny, nz, dx, dy, dz, dnorm = _intersect(px, py, fx, fy, cx, cy, Rwc, C, active, na, bbox, kind, params, uvscale)
+    r, g, b_ = _shade(best, hit, hu, hv, nx, ny, nz, dx, dy, dz, dnorm, foot_ss, fx, density, tex, tint, texels, offsets,
+                      sizes, light, ambient, diffuse, background, tmp, tmp2)  # fmt: skip
+    return r, g, b_, (best if hit >= 0 else 0.0), hit
+
+
+@numba.njit(cache=True, inline="always", fastmath=True)
+def _shade(
+    best, hit, hu, hv, nx, ny, nz, dx, dy, dz, dnorm, foot_ss, fx, density, tex, tint, texels, offsets, sizes, light,
+    ambient, diffuse, background, tmp, tmp2,
+):  # fmt: skip
+    """Linear radiance (r, g, b) of a hit from :func:`_intersect` (background where ``hit < 0``)."""
+    L = sizes.shape[0]
     if hit < 0:
-        return background[0], background[1], background[2], 0.0, -1
+        return background[0], background[1], background[2]
     # trilinear mip lookup: level from the texel footprint of this ray on the surface
     cosang = abs(nx * dx + ny * dy + nz * dz) / dnorm
     foot = sizes[0] * density[hit] * best * dnorm / (fx * foot_ss * max(cosang, 0.15))
@@ -287,7 +307,7 @@ def _sample(
     r = ((1 - w1) * tmp[0] + w1 * tmp2[0]) * tint[hit, 0] * shade
     g = ((1 - w1) * tmp[1] + w1 * tmp2[1]) * tint[hit, 1] * shade
     b_ = ((1 - w1) * tmp[2] + w1 * tmp2[2]) * tint[hit, 2] * shade
-    return r, g, b_, best, hit
+    return r, g, b_
 
 
 @numba.njit(cache=True, inline="always")

@@ -15,7 +15,8 @@ Layout written (SPEC "Contracts"; everything outside ``gt/`` is what a real capt
       gt/rgb_sharp/NNNNNN.png sharp render at mid-exposure of every training frame (same response)
       gt/event_frames/NNNNNN.png  sharp linear event-camera intensity, 16-bit gray (value / 65535)
       gt/rig.json             extrinsic event_from_rgb, intrinsics, clock mapping (offsets, drift)
-      gt/sim_stats.json       sampling statistics (sub-frames, log-change per sample, event counts)
+      gt/sim_stats.json       sampling statistics (sub-frames, log change per coarse sub-frame step and, under
+                              "refined", per pixel-step after the per-pixel refinement; event counts)
       gt/contact_sheet.png    blurred frame | sharp frame | events around its mid-exposure | event GT frame
 
 The folder is built under a temporary name beside OUT and renamed at the end.
@@ -40,6 +41,7 @@ from asyncevgs.fileio import atomic_path, write_image, write_json
 from asyncevgs.synth.contact import contact_sheet, event_image
 from asyncevgs.synth.esim import EsimConfig, EventSimulator
 from asyncevgs.synth.raycast import Renderer, available_cores
+from asyncevgs.synth.refine import BoundStats, bisect_samples, render_pixels
 from asyncevgs.synth.rig import ClockConfig, EventCameraConfig, RgbCameraConfig, Rig
 from asyncevgs.synth.scenes import ScenePreset, build_preset
 from asyncevgs.synth.trajectory import Shake, Sweep, StablePass, blur_extent_px, look_at
@@ -63,7 +65,12 @@ class SimConfig:
     n_test: int = 8  # sharp test views
     gt_event_rate_hz: float = 100.0  # GT event-camera frames per second (event clock)
     flow_px_per_sample: float = 0.5  # event sub-frame spacing: max image motion between samples (event pixels)
-    max_log_step: float = 0.0  # if > 0: halve a step while the 99th percentile |d log I| exceeds this x C (slow on busy textures)
+    # Per-pixel refinement (asyncevgs.synth.refine): bisect a pixel's sample step while its |d log I| exceeds
+    # this x C (0 = off). At <= C/2 a step crosses at most one threshold level even for a pixel whose
+    # threshold is 2 sigma low (realistic sigma 0.05 at C 0.2), so every event is interpolated within one
+    # bounded step; bound C would still allow two crossings per step on those pixels.
+    refine_log_step: float = 0.5
+    refine_max_depth: int = 6  # bisection levels per coarse step (sub-steps >= step / 64, ~15 us); what is left is counted
     rgb_sub_px: float = 0.5  # RGB exposure sub-frames: blur pixels per sub-frame
     event_ss: int = 2  # supersampling (per axis) of event sub-frames, at geometric edges only (textures are mip-filtered)
     sharp_ss: int = 3  # supersampling of sharp GT and test frames (at geometric edges; textures mip-filtered)
@@ -200,6 +207,8 @@ def simulate(cfg: SimConfig, out: str | Path, overwrite: bool = False, progress:
         raise InputError("output folder exists and is not empty (use --overwrite)", out)
     if cfg.format not in ("h5", "evt3"):
         raise InputError(f"format must be 'h5' or 'evt3', got {cfg.format!r}")
+    if not cfg.refine_log_step >= 0 or cfg.refine_max_depth < 0:
+        raise InputError(f"refine_log_step ({cfg.refine_log_step}) and refine_max_depth ({cfg.refine_max_depth}) must be >= 0")
     esim_cfg = cfg.esim()
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
@@ -230,7 +239,7 @@ class _Run:
     sweep: Sweep
     clock: Callable[[], float]
     bar: dict
-    timing: dict = field(default_factory=lambda: {"render_rgb_s": 0.0, "render_events_s": 0.0, "esim_s": 0.0, "write_s": 0.0})
+    timing: dict = field(default_factory=lambda: {"render_rgb_s": 0.0, "render_events_s": 0.0, "refine_s": 0.0, "esim_s": 0.0, "write_s": 0.0})
     cams: list = field(default_factory=list)  # gt/cameras.json entries
 
     def event_pose(self, t_us: int) -> np.ndarray:
@@ -325,84 +334,105 @@ def _rgb_frames(run: _Run, frame_s: np.ndarray, exposure: float, blur_px: list[f
 
 
 def _events(run: _Run, points: np.ndarray, win: tuple[int, int]) -> tuple[dict, list[Events], np.ndarray | None, str]:
-    """Event-camera sub-frames over the sweep -> ESIM -> event file; GT event frames on the way.
+    """Event-camera sub-frames over the sweep -> per-pixel refinement -> ESIM -> event file; GT event frames.
 
     Returns (sampling statistics, events inside ``win``, a display GT frame near ``win``, file name)."""
     from asyncevgs.events import EventWriter
 
-    cfg, rig, clock, C = run.cfg, run.rig, run.clock, run.esim.C
+    cfg, rig, clock, C, eps = run.cfg, run.rig, run.clock, run.esim.C, run.esim.eps
     EW, EH = rig.event_size
     schedule = _event_schedule(cfg, rig, run.sweep, points, 0.0, cfg.duration_s)
     gt_times = _gt_event_times(cfg, rig, 0.0, cfg.duration_s)
     gt_index = {int(t): i for i, t in enumerate(gt_times)}
     sim = EventSimulator(EW, EH, run.esim, seed=int(np.random.default_rng([cfg.seed, 3]).integers(2**31)))
     ev_path = run.root / ("events.h5" if cfg.format == "h5" else "events.raw")
-    stats = {"samples": 0, "refined": 0, "frac_dlog_gt_halfC": 0.0, "frac_dlog_gt_C": 0.0}
+    stats = {"samples": 0, "frac_dlog_gt_halfC": 0.0, "frac_dlog_gt_C": 0.0}
+    # with refinement off the same statistics describe the unrefined steps (against the default bound)
+    bound = BoundStats(C, cfg.refine_log_step if cfg.refine_log_step > 0 else SimConfig.refine_log_step)
+    max_step = cfg.refine_log_step * C if cfg.refine_log_step > 0 else np.inf
     p99s: list[float] = []
     win_events: list[Events] = []
     gt_mid_frame = None
-    prev_L: np.ndarray | None = None
-    last_t: int | None = None
-    cache: dict[int, np.ndarray] = {}
+    prev: tuple[int, np.ndarray] | None = None  # (t_us, log intensity [P]) of the last full sub-frame
     batch_n = 4 * max(1, cfg.threads or available_cores())
+    times = np.union1d(schedule, gt_times).astype(np.int64)
 
-    def intensity(t_us: int, upcoming: list[int]) -> np.ndarray:
-        """Event-pixel intensity at t_us; rendered together with the next queued times as one batch."""
-        if t_us not in cache:
-            batch = [t_us] + [t for t in upcoming[::-1][: batch_n - 1] if t not in cache]
-            views = [dict(K=rig.K_event, camera_from_world=run.event_pose(t), width=EW, height=EH, ss=cfg.event_ss,
-                          adaptive=True) for t in batch]  # fmt: skip
-            for t, (rgb, _) in zip(batch, run.renderer.render_many(views, cfg.threads)):
-                cache[t] = rig.event_intensity(rgb)
-        return cache.pop(t_us)
+    def frames(ts: np.ndarray) -> list[np.ndarray]:
+        views = [dict(K=rig.K_event, camera_from_world=run.event_pose(int(t)), width=EW, height=EH, ss=cfg.event_ss,
+                      adaptive=True) for t in ts]  # fmt: skip
+        return [rig.event_intensity(rgb) for rgb, _ in run.renderer.render_many(views, cfg.threads)]
+
+    def pixels(ts: np.ndarray, view: np.ndarray, pix: np.ndarray) -> np.ndarray:
+        # vectorised poses (equal to run.event_pose up to float rounding, ~1e-16): thousands of times per second
+        poses = rig.event_from_rgb @ run.sweep.poses(rig.world_from_event_us(ts))
+        rgb = render_pixels(run.renderer, rig.K_event, poses, EW, EH, view, pix, ss=cfg.event_ss, threads=cfg.threads)
+        return rig.event_intensity(rgb)
 
     with EventWriter(ev_path, EW, EH, fmt=cfg.format) as writer:
-        queue = [int(t) for t in np.union1d(schedule, gt_times)[::-1]]  # pop from the end = increasing time
-        pbar = tqdm(total=len(queue), desc="event sub-frames", **run.bar)
-        while queue:
-            t_us = queue.pop()
+        pbar = tqdm(total=len(times), desc="event sub-frames", **run.bar)
+        for b0 in range(0, len(times), batch_n):
+            ts = times[b0 : b0 + batch_n]
             t0 = clock()
-            I = intensity(t_us, queue)
+            Is = frames(ts)
             run.timing["render_events_s"] += clock() - t0
-            L = np.log(I.astype(np.float64) + run.esim.eps)
-            if prev_L is not None:
-                d = np.abs(L - prev_L)
-                p99 = float(np.percentile(d, 99)) / C
-                if cfg.max_log_step > 0 and p99 > cfg.max_log_step and last_t is not None and t_us - last_t >= 40:
-                    # too coarse here (e.g. an occlusion edge sweeping through): insert a midpoint, retry
-                    cache[t_us] = I
-                    queue += [t_us, (last_t + t_us) // 2]
-                    stats["refined"] += 1
-                    pbar.total += 1
-                    continue
-                p99s.append(p99)
+            Ls = [np.log(I.astype(np.float64).ravel() + eps) for I in Is]
+            steps = [(prev if k == 0 else (int(ts[k - 1]), Ls[k - 1]), k) for k in range(len(ts)) if k or prev is not None]
+            ds = [np.abs(Ls[k] - La) for (_, La), k in steps]
+            for d in ds:  # the coarse schedule, as it would be without refinement
+                p99s.append(float(np.percentile(d, 99)) / C)
                 stats["frac_dlog_gt_halfC"] += float((d > 0.5 * C).mean())
                 stats["frac_dlog_gt_C"] += float((d > C).mean())
-            prev_L, last_t = L, t_us
             t0 = clock()
-            ev = sim.step(I, t_us)
-            run.timing["esim_s"] += clock() - t0
-            t0 = clock()
-            writer.append(ev)
-            if len(ev) and ev.t[-1] >= win[0] and ev.t[0] < win[1]:
-                win_events.append(ev.window(*win))
-            if t_us in gt_index:
-                i = gt_index[t_us]
-                _write_png16(run.root / "gt" / "event_frames" / f"{i:06d}.png", np.rint(I * 65535).astype(np.uint16))
-                run.cams.append(_frame_entry(f"event/{i:06d}", "event", (EW, EH), rig.K_event, run.event_pose(t_us),
-                                             f"gt/event_frames/{i:06d}.png", t_us=t_us))  # fmt: skip
-                if gt_mid_frame is None and t_us >= (win[0] + win[1]) // 2:
-                    gt_mid_frame = (np.clip(I, 0, 1) ** (1 / 2.2) * 255).astype(np.uint8)
-            run.timing["write_s"] += clock() - t0
-            stats["samples"] += 1
-            pbar.update(1)
+            segs = []  # coarse pixel-steps above the bound: (pix, t_a, t_b, L_a, L_b) per interval
+            for ((ta, La), k), d in zip(steps, ds):
+                big = d > max_step
+                bound.add(d[~big])
+                q = np.nonzero(big)[0]
+                segs.append((q, np.full(len(q), ta), np.full(len(q), int(ts[k])), La[q], Ls[k][q]))
+            if segs:
+                cat = [np.concatenate(x) for x in zip(*segs)]
+                bound.refined_steps += len(cat[0])
+                sp, st, si, leaves, unres = bisect_samples(pixels, *cat, max_step, cfg.refine_max_depth, eps)
+                bound.add(leaves)
+                bound.extra_samples += len(sp)
+                bound.unresolved += unres
+            else:
+                sp, st, si = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32)
+            # extra samples lie strictly inside one interval (t_{k-1}, t_k): group them by k
+            which = np.searchsorted(ts, st)
+            order = np.argsort(which, kind="stable")
+            sp, st, si, which = sp[order], st[order], si[order], which[order]
+            cuts = np.searchsorted(which, np.arange(len(ts) + 1))
+            run.timing["refine_s"] += clock() - t0
+            for k, t_us in enumerate(int(t) for t in ts):
+                I = Is[k]
+                a, b = cuts[k], cuts[k + 1]
+                t0 = clock()
+                ev = sim.step_with_samples(I, t_us, sp[a:b], st[a:b], si[a:b])
+                run.timing["esim_s"] += clock() - t0
+                t0 = clock()
+                writer.append(ev)
+                if len(ev) and ev.t[-1] >= win[0] and ev.t[0] < win[1]:
+                    win_events.append(ev.window(*win))
+                if t_us in gt_index:
+                    i = gt_index[t_us]
+                    _write_png16(run.root / "gt" / "event_frames" / f"{i:06d}.png", np.rint(I * 65535).astype(np.uint16))
+                    run.cams.append(_frame_entry(f"event/{i:06d}", "event", (EW, EH), rig.K_event, run.event_pose(t_us),
+                                                 f"gt/event_frames/{i:06d}.png", t_us=t_us))  # fmt: skip
+                    if gt_mid_frame is None and t_us >= (win[0] + win[1]) // 2:
+                        gt_mid_frame = (np.clip(I, 0, 1) ** (1 / 2.2) * 255).astype(np.uint8)
+                run.timing["write_s"] += clock() - t0
+                stats["samples"] += 1
+            prev = (int(ts[-1]), Ls[-1])
+            pbar.update(len(ts))
         pbar.close()
     n_steps = max(1, len(p99s))
     p = np.asarray(p99s or [0.0])
+    # the coarse (motion-spaced) schedule's statistics, before refinement, and the bound actually achieved
     stats.update(
         p99_dlog_over_C_median=float(np.median(p)), p99_dlog_over_C_max=float(p.max()),
         frac_dlog_gt_halfC=stats["frac_dlog_gt_halfC"] / n_steps, frac_dlog_gt_C=stats["frac_dlog_gt_C"] / n_steps,
-        events=int(sim.n_events), gt_event_frames=len(gt_times),
+        events=int(sim.n_events), gt_event_frames=len(gt_times), refined=dict(enabled=cfg.refine_log_step > 0, **bound.summary(EW * EH)),
     )  # fmt: skip
     return stats, win_events, gt_mid_frame, ev_path.name
 

@@ -84,6 +84,40 @@ class Sweep:
         return d @ T
 
 
+    def poses(self, t: np.ndarray) -> np.ndarray:
+        """:meth:`pose` at many times at once, [N, 4, 4] (equal to it up to float rounding)."""
+        t = np.asarray(t, np.float64).ravel()
+        u = np.clip(t / self.duration, -0.2, 1.2)
+        s = u - np.sin(2 * np.pi * u) / (2 * np.pi) * 0.5
+        c = self.start + (self.end - self.start) * s[:, None]  # [N, 3]
+        z = self.target - c
+        z /= np.linalg.norm(z, axis=1, keepdims=True)
+        x = np.cross(np.array([0.0, 1.0, 0.0]), z)
+        n = np.linalg.norm(x, axis=1, keepdims=True)
+        if np.any(n < 1e-9):
+            raise InputError("look_at: viewing direction is vertical")
+        x /= n
+        y = np.cross(z, x)
+        T = np.zeros((len(t), 4, 4))
+        T[:, :3, :3] = np.stack([x, y, z], 1)
+        T[:, :3, 3] = -np.einsum("nij,nj->ni", T[:, :3, :3], c)
+        T[:, 3, 3] = 1.0
+        sh = (self.shake.weights * np.sin(2 * np.pi * self.shake.freqs * t[:, None, None] + self.shake.phases)).sum(2)  # [N, 6]
+        r = np.radians(self.rot_deg) * sh[:, :3]
+        th = np.linalg.norm(r, axis=1)
+        k = r / np.maximum(th, 1e-300)[:, None]
+        Kx = np.zeros((len(t), 3, 3))
+        Kx[:, 0, 1], Kx[:, 0, 2], Kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+        Kx[:, 1, 0], Kx[:, 2, 0], Kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+        Rs = np.eye(3) + np.sin(th)[:, None, None] * Kx + (1 - np.cos(th))[:, None, None] * (Kx @ Kx)
+        Rs[th < 1e-12] = np.eye(3)
+        d = np.zeros((len(t), 4, 4))
+        d[:, :3, :3] = Rs
+        d[:, :3, 3] = self.trans_m * sh[:, 3:]
+        d[:, 3, 3] = 1.0
+        return d @ T
+
+
 @dataclass
 class StablePass:
     """Slow stable pass of the RGB camera alone: evenly spaced views along the sweep path, offset

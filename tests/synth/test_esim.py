@@ -192,3 +192,79 @@ def test_bulk_helper_equals_streaming_and_max_log_change():
         parts.append(sim.step(frames[k], int(t[k])))
     stream = parts[0].concatenate(parts)
     assert np.array_equal(bulk.t, stream.t) and np.array_equal(bulk.x, stream.x) and np.array_equal(bulk.p, stream.p)
+
+
+def _noise_free_realistic() -> EsimConfig:
+    # every deterministic non-ideality (thresholds, refractory, leak, low-pass, random initial reference);
+    # shot noise is drawn per call over the whole interval, so it cannot match step by step
+    return EsimConfig.realistic(C=0.1).with_(shot_noise_rate_hz=0.0, leak_rate_hz=20.0)
+
+
+def _same(a, b) -> bool:
+    return len(a) == len(b) and all(np.array_equal(getattr(a, f), getattr(b, f)) for f in ("x", "y", "t", "p"))
+
+
+def test_subset_stepping_of_all_pixels_equals_full_frames():
+    rng = np.random.default_rng(11)
+    h, w = 9, 13
+    frames = _random_frames(rng, 7, h, w)
+    t = [0, 300, 650, 1000, 1400, 1900, 2000]
+    cfg = _noise_free_realistic()
+    full = EventSimulator(w, h, cfg, seed=1)
+    ev_full = [full.step(frames[k], t[k]) for k in range(7)]
+    sub = EventSimulator(w, h, cfg, seed=1)
+    ev_sub = [sub.step(frames[0], 0)]
+    P = h * w
+    for (k0, k1) in ((1, 3), (4, 6)):  # every pixel sampled at the two full-frame times in between, any order
+        pix = np.concatenate([np.arange(P)[::-1], np.arange(P)])
+        ts = np.repeat([t[k0 + 1], t[k0]], P)
+        ii = np.concatenate([frames[k0 + 1].ravel()[::-1], frames[k0].ravel()])
+        ev_sub.append(sub.step_with_samples(frames[k1], t[k1], pix, ts, ii))
+    a, b = ev_full[0].concatenate(ev_full), ev_sub[0].concatenate(ev_sub)
+    assert len(a) > 50 and _same(a, b)
+    for name in ("_ref", "_lp", "_last_t", "_last_raw"):
+        np.testing.assert_array_equal(getattr(full, name), getattr(sub, name))
+
+
+def test_subset_stepping_follows_each_pixels_own_samples():
+    # pixels in S get an extra sample at t1, the others do not: each group behaves as if the whole frame did
+    rng = np.random.default_rng(12)
+    h, w = 12, 16
+    frames = _random_frames(rng, 3, h, w) ** 2
+    t = [100, 700, 1500]
+    cfg = _noise_free_realistic()
+    with_mid = EventSimulator(w, h, cfg, seed=4)
+    parts_mid = [with_mid.step(frames[k], t[k]) for k in range(3)]
+    without = EventSimulator(w, h, cfg, seed=4)
+    parts_wo = [without.step(frames[0], t[0]), without.step(frames[2], t[2])]
+    S = rng.permutation(h * w)[: h * w // 3]
+    sim = EventSimulator(w, h, cfg, seed=4)
+    sim.step(frames[0], t[0])
+    ev = sim.step_with_samples(frames[2], t[2], S, np.full(len(S), t[1]), frames[1].ravel()[S])
+    assert np.all(np.diff(ev.t) >= 0)  # one interval, still in time order
+    pix = ev.y.astype(int) * w + ev.x.astype(int)
+    inS = np.isin(pix, S)
+    for ref_parts, mask in ((parts_mid, inS), (parts_wo, ~inS)):
+        r = ref_parts[0].concatenate(ref_parts)
+        rp = r.y.astype(int) * w + r.x.astype(int)
+        keep = np.isin(rp, S) == (mask is inS)
+        assert keep.sum() > 20
+        assert np.array_equal(r.t[keep], ev.t[mask]) and np.array_equal(rp[keep], pix[mask]) and np.array_equal(r.p[keep], ev.p[mask])
+    np.testing.assert_array_equal(sim._ref[S], with_mid._ref[S])
+    rest = np.setdiff1d(np.arange(h * w), S)
+    np.testing.assert_array_equal(sim._ref[rest], without._ref[rest])
+
+
+def test_subset_stepping_rejects_bad_samples():
+    sim = EventSimulator(4, 3, EsimConfig(), seed=0)
+    img = np.full((3, 4), 0.5)
+    with pytest.raises(InputError):  # the first call has no interval
+        sim.step_with_samples(img, 0, np.array([0]), np.array([5]), np.array([0.5]))
+    sim.step(img, 0)
+    for pix, ts in (([12], [5]), ([-1], [5]), ([0], [0]), ([0], [10]), ([1, 1], [5, 5])):
+        with pytest.raises(InputError):
+            sim.step_with_samples(img, 10, np.array(pix), np.array(ts), np.full(len(pix), 0.5))
+    with pytest.raises(InputError):
+        sim.step_with_samples(img, 10, np.array([0]), np.array([5.5]), np.array([0.5]))  # times are integer us
+    ev = sim.step_with_samples(img * 2, 10, np.array([1, 1]), np.array([7, 3]), np.array([0.9, 0.1]))
+    assert len(ev) > 0 and set(ev.x.tolist()) <= {0, 1, 2, 3}

@@ -215,3 +215,17 @@ def test_every_preset_passes_scene_check(tmp_path, preset):
     rep = check_scene(tmp_path / preset)
     assert rep.problems == []
     assert rep.summary["events"]["count"] > 0
+
+
+def test_refinement_meets_the_log_step_bound(tmp_path, tiny_scene):
+    ref = json.loads((tiny_scene / "gt" / "sim_stats.json").read_text())["refined"]
+    off = simulate(_cfg(refine_log_step=0.0), tmp_path / "off", progress=False)["stats"]["refined"]
+    # motion-spaced sub-frames alone: ~10 % of the tiny scene's pixel-steps jump by more than C
+    assert not off["enabled"] and off["extra_pixel_samples"] == 0 and off["frac_dlog_gt_C"] > 0.05
+    assert ref["enabled"] and ref["extra_pixel_samples"] > 0 and ref["target_over_C"] == 0.5
+    assert ref["frac_dlog_gt_C"] < 0.02 and ref["frac_dlog_gt_target"] < 0.02
+    assert ref["p99_dlog_over_C"] <= 0.75 < off["p99_dlog_over_C"] / 4
+    # every pixel-step still above the target is one that the depth limit left (counted, not hidden)
+    assert abs(ref["unresolved_pixel_steps"] - ref["frac_dlog_gt_target"] * ref["pixel_steps"]) <= 2
+    # pixel-steps: one per pixel per coarse step, plus one per extra sample
+    assert ref["pixel_steps"] == off["pixel_steps"] + ref["extra_pixel_samples"]
