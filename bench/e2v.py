@@ -6,8 +6,12 @@ Writes bench/results/e2v.json, bench/results/e2v_real_contact.png and prints tab
 
 1. Held-out generator sequences (``asyncevgs.e2v.data``, held-out pictures / texture seeds, not seen in
    training), clean and realistic (v2e noisy) presets.
-2. Scenes of the 3D simulator (``asyncevgs.synth.simulate``, GT event-camera frames at 100 Hz),
-   clean and realistic.
+2. Scenes of the 3D simulator (``asyncevgs simulate``, GT event-camera frames at 100 Hz), clean and
+   realistic: the ``tiny`` preset (0.4 s sweeps, seeds 500..) and the held-out set ``scenes3d``: the
+   presets room, desk, street and shelf at 160x90, 1 s sweeps, seeds 7000.. (no 3D scene is used in
+   training). The 3D sets leave out the first ``scene_skip_s`` seconds (0.2 s): every method starts from
+   a flat image (the initial image is not observable from events) and the filters need ~0.1-0.2 s to
+   forget it; the scores after only ``skip`` frames are kept in the JSON as well (``at_skip``).
    Metric (both): GT linear -> display (gamma 1/2.2), per-frame least-squares affine fit of the
    output, SSIM (Gaussian 11x11, sigma 1.5) and MSE; the first ``skip`` frames are left out (no history
    yet) for every method alike. hpf uses the true mean contrast threshold and its best cutoff of a sweep
@@ -44,6 +48,8 @@ from asyncevgs.events.base import Events  # noqa: E402
 
 RESULTS = REPO / "bench" / "results"
 CUTOFFS_HZ = (0.0, 0.1, 0.3, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
+PRESETS_3D = ("room", "desk", "street", "shelf")
+SEED_3D = 7000  # first held-out 3D scene seed
 
 
 @dataclass
@@ -54,9 +60,12 @@ class Args:
     threads: int = 2  # torch threads
     skip: int = 2  # frames left out of the scores at the start of each sequence
     sequences: int = 12  # held-out generator sequences per noise preset
-    scenes: int = 2  # 3D-simulator scenes per noise preset
-    sections: str = "synth,scenes,real,speed"  # which parts to run
+    scenes: int = 2  # 3D-simulator ``tiny`` scenes per noise preset
+    scene3d_seeds: int = 2  # held-out 3D scenes per preset (room, desk, street, shelf) and noise preset
+    scene_skip_s: float = 0.2  # 3D sets: seconds left out at the start of each sweep (filters settle)
+    sections: str = "synth,scenes,scenes3d,real,speed"  # which parts to run
     name: str = "e2v"  # results file: bench/results/NAME.json
+    regenerate: bool = False  # re-simulate the held-out 3D scenes even when cached
 
 
 def structure_map(y: torch.Tensor, sigma: float = 2.0, c: float = 0.01) -> torch.Tensor:
@@ -86,32 +95,44 @@ def structure_ssim(out: np.ndarray, gt_linear: np.ndarray, skip: int) -> float:
     return float(ssim(structure_map(fit)[:, None], structure_map(gt)[:, None]).mean())
 
 
-def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int) -> dict:
-    """streams: dicts with events, width, height, times, gt [K, H, W] linear, C, n_per. Returns metrics."""
-    res: dict = {"learned": [], "hpf": {str(c): [] for c in CUTOFFS_HZ}, "struct_learned": [], "struct_hpf": {str(c): [] for c in CUTOFFS_HZ}}
+def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int, extra_skips: tuple[int, ...] = ()) -> dict:
+    """streams: dicts with events, width, height, times, gt [K, H, W] linear, C, n_per (and a name).
+    Scores frames ``skip:``; ``extra_skips`` are scored from the same outputs too (``at_skip``)."""
+    skips = (skip, *extra_skips)
+    rows: dict = {sk: {"learned": [], "hpf": {str(c): [] for c in CUTOFFS_HZ}, "struct_learned": [], "struct_hpf": {str(c): [] for c in CUTOFFS_HZ}} for sk in skips}
     for s in streams:
         out = reconstruct_learned(model, s["events"], s["width"], s["height"], s["times"], s["n_per"])
-        res["learned"].append(score(out, s["gt"], skip))
-        res["struct_learned"].append(structure_ssim(out, s["gt"], skip))
-        for c in CUTOFFS_HZ:
-            o = reconstruct_hpf(s["events"], s["width"], s["height"], s["times"], c, s["C"])
-            res["hpf"][str(c)].append(score(o, s["gt"], skip))
-            res["struct_hpf"][str(c)].append(structure_ssim(o, s["gt"], skip))
+        hpf_out = {c: reconstruct_hpf(s["events"], s["width"], s["height"], s["times"], c, s["C"]) for c in CUTOFFS_HZ}
+        for sk, res in rows.items():
+            res["learned"].append(score(out, s["gt"], sk))
+            res["struct_learned"].append(structure_ssim(out, s["gt"], sk))
+            for c, o in hpf_out.items():
+                res["hpf"][str(c)].append(score(o, s["gt"], sk))
+                res["struct_hpf"][str(c)].append(structure_ssim(o, s["gt"], sk))
 
     def mean(rows: list[dict]) -> dict:
         return {"ssim": float(np.mean([r["ssim"] for r in rows])), "mse": float(np.mean([r["mse"] for r in rows])), "n": len(rows)}
 
-    hpf = {c: mean(v) for c, v in res["hpf"].items()}
-    best = max((c for c in hpf if float(c) > 0), key=lambda c: hpf[c]["ssim"])
-    return {
-        "learned": mean(res["learned"]),
-        "learned_per_stream_ssim": [r["ssim"] for r in res["learned"]],
-        "hpf_sweep": hpf,
-        "hpf_best_cutoff_hz": float(best),
-        "hpf_tuned": hpf[best],
-        "raw_integration": hpf["0.0"],
-        "structure_ssim": {"learned": float(np.mean(res["struct_learned"])), "hpf_tuned": float(np.mean(res["struct_hpf"][best])), "raw_integration": float(np.mean(res["struct_hpf"]["0.0"]))},
-    }
+    def summary(res: dict, sk: int) -> dict:
+        hpf = {c: mean(v) for c, v in res["hpf"].items()}
+        best = max((c for c in hpf if float(c) > 0), key=lambda c: hpf[c]["ssim"])  # tuned on the test data itself
+        return {
+            "skip_frames": sk,
+            "learned": mean(res["learned"]),
+            "learned_per_stream_ssim": [r["ssim"] for r in res["learned"]],
+            "hpf_tuned_per_stream_ssim": [r["ssim"] for r in res["hpf"][best]],
+            "hpf_sweep": hpf,
+            "hpf_best_cutoff_hz": float(best),
+            "hpf_tuned": hpf[best],
+            "raw_integration": hpf["0.0"],
+            "structure_ssim": {"learned": float(np.mean(res["struct_learned"])), "hpf_tuned": float(np.mean(res["struct_hpf"][best])), "raw_integration": float(np.mean(res["struct_hpf"]["0.0"]))},
+        }
+
+    out = summary(rows[skip], skip)
+    out["streams"] = [s.get("name", str(i)) for i, s in enumerate(streams)]
+    if extra_skips:
+        out["at_skip"] = {str(sk): summary(rows[sk], sk) for sk in extra_skips}
+    return out
 
 
 def synth_streams(noise: str, n: int, seed: int) -> list[dict]:
@@ -124,10 +145,27 @@ def synth_streams(noise: str, n: int, seed: int) -> list[dict]:
     return out
 
 
-def scene_streams(noise: str, n: int, seed: int, work: Path) -> list[dict]:
+def _load_scene(root: Path) -> dict:
+    """A simulated scene folder -> stream dict (GT event-camera frames, events, threshold)."""
     from PIL import Image
 
     from asyncevgs.events import open_events
+
+    meta = json.loads((root / "scene.json").read_text())
+    cams = json.loads((root / "gt" / "cameras.json").read_text())
+    frames = cams["frames"] if isinstance(cams, dict) else cams
+    ev_frames = sorted((f for f in frames if f["camera"] == "event"), key=lambda f: f["t_us"])
+    gt = np.stack([np.array(Image.open(root / f["file"])).astype(np.float32) / 65535.0 for f in ev_frames])
+    with open_events(root / meta["event_camera"]["file"]) as r:
+        events = r.load()
+    W, H = meta["event_camera"]["width"], meta["event_camera"]["height"]
+    C = meta["event_camera"].get("contrast_threshold") or 0.2
+    return {"events": events, "width": W, "height": H, "times": np.array([f["t_us"] for f in ev_frames]), "gt": gt, "C": float(C),
+            "n_per": int(round(0.35 * W * H)), "name": root.name}  # fmt: skip
+
+
+def scene_streams(noise: str, n: int, seed: int, work: Path) -> list[dict]:
+    """``tiny``-preset scenes (cached under ``work``)."""
     from asyncevgs.synth.simulate import SimConfig, simulate
 
     out = []
@@ -135,18 +173,30 @@ def scene_streams(noise: str, n: int, seed: int, work: Path) -> list[dict]:
         root = work / f"scene_{noise}_{seed + i}"
         if not (root / "gt" / "cameras.json").exists():
             simulate(SimConfig.tiny(noise=noise, seed=seed + i), root, overwrite=True, progress=False)
-        meta = json.loads((root / "scene.json").read_text())
-        cams = json.loads((root / "gt" / "cameras.json").read_text())
-        frames = cams["frames"] if isinstance(cams, dict) else cams
-        ev_frames = sorted((f for f in frames if f["camera"] == "event"), key=lambda f: f["t_us"])
-        gt = np.stack([np.array(Image.open(root / f["file"])).astype(np.float32) / 65535.0 for f in ev_frames])
-        with open_events(root / "events.h5") as r:
-            events = r.load()
-        W, H = meta["event_camera"]["width"], meta["event_camera"]["height"]
-        C = meta["event_camera"].get("contrast_threshold") or 0.2
-        out.append({"events": events, "width": W, "height": H, "times": np.array([f["t_us"] for f in ev_frames]), "gt": gt, "C": float(C),
-                    "n_per": int(round(0.35 * W * H))})  # fmt: skip
+        out.append(_load_scene(root))
     return out
+
+
+def scene3d_streams(noise: str, n_seeds: int, work: Path, regenerate: bool) -> tuple[list[dict], dict]:
+    """Held-out 3D set: each preset of ``PRESETS_3D`` x seeds SEED_3D.. at 160x90, 1 s, through the CLI
+    (``asyncevgs simulate``). Returns the streams and the simulator's event counts / run times."""
+    import subprocess
+
+    exe = Path(sys.executable).with_name("asyncevgs")
+    out, info = [], {}
+    for preset in PRESETS_3D:
+        for i in range(n_seeds):
+            root = work / f"{preset}_{noise}_{SEED_3D + i}"
+            if regenerate or not (root / "gt" / "cameras.json").exists():
+                t = time.time()
+                cmd = [str(exe), "simulate", "--preset", preset, "--width", "160", "--height", "90", "--duration", "1", "--seed", str(SEED_3D + i),
+                       "--noise", noise, "--out", str(root), "--overwrite", "--quiet"]  # fmt: skip
+                subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+                info[root.name] = {"simulate_s": round(time.time() - t, 1)}
+            s = _load_scene(root)
+            info.setdefault(root.name, {})["events"] = int(len(s["events"]))
+            out.append(s)
+    return out, info
 
 
 def real_section(weights: Path) -> dict:
@@ -216,21 +266,37 @@ def main(args: Args) -> int:
             print(f"[{time.time() - t0:.0f} s] held-out generator, {noise}: done", file=sys.stderr, flush=True)
         if "scenes" in sections:
             report[f"scenes_{noise}"] = evaluate_streams(scene_streams(noise, n_scene, 500 + args.seed, RESULTS / "e2v_scenes"), model, args.skip)
-            print(f"[{time.time() - t0:.0f} s] 3D simulator scenes, {noise}: done", file=sys.stderr, flush=True)
+            print(f"[{time.time() - t0:.0f} s] 3D simulator tiny scenes, {noise}: done", file=sys.stderr, flush=True)
+        if "scenes3d" in sections:
+            streams, info = scene3d_streams(noise, 1 if args.quick else args.scene3d_seeds, RESULTS / "e2v_scenes3d", args.regenerate)
+            skip3d = int(round(args.scene_skip_s * 100.0))  # GT frames are at 100 Hz
+            report[f"scenes3d_{noise}"] = evaluate_streams(streams, model, skip3d, extra_skips=(args.skip,))
+            report[f"scenes3d_{noise}"]["simulator"] = info
+            del streams
+            print(f"[{time.time() - t0:.0f} s] held-out 3D scenes, {noise}: done", file=sys.stderr, flush=True)
     if "real" in sections:
         report["real"] = real_section(args.weights)
     if "speed" in sections:
         report["speed"] = speed_section(model, args.threads)
+    report["bench_seconds"] = round(time.time() - t0, 1)
     (RESULTS / f"{args.name}.json").write_text(json.dumps(report, indent=2) + "\n")
 
-    print(f"\n{'data':<22} {'learned SSIM':>12} {'hpf tuned':>10} {'(cutoff)':>9} {'raw int.':>9} {'gap':>7} {'goal':>5} | {'MSE learned':>11} {'hpf':>8} | {'struct L/H':>11}")
-    for key, goal in (("synth_clean", 0.05), ("synth_realistic", 0.10), ("scenes_clean", 0.05), ("scenes_realistic", 0.10)):
+    print(f"\n{'data':<22} {'learned SSIM':>12} {'hpf tuned':>10} {'(cutoff)':>9} {'raw int.':>9} {'gap':>7} {'goal':>5} | {'MSE learned':>11} {'hpf':>8} {'raw':>8} | {'struct L/H/R':>17}")
+    for key, goal in (("synth_clean", 0.05), ("synth_realistic", 0.10), ("scenes_clean", 0.05), ("scenes_realistic", 0.10),
+                      ("scenes3d_clean", 0.05), ("scenes3d_realistic", 0.10)):  # fmt: skip
         if key not in report:
             continue
         r = report[key]
         gap = r["learned"]["ssim"] - r["hpf_tuned"]["ssim"]
         print(f"{key:<22} {r['learned']['ssim']:>12.4f} {r['hpf_tuned']['ssim']:>10.4f} {r['hpf_best_cutoff_hz']:>7.1f}Hz {r['raw_integration']['ssim']:>9.4f} {gap:>+7.3f} {'met' if gap >= goal else 'NOT':>5} | "
-              f"{r['learned']['mse']:>11.5f} {r['hpf_tuned']['mse']:>8.5f} | {r['structure_ssim']['learned']:.3f}/{r['structure_ssim']['hpf_tuned']:.3f}")  # fmt: skip
+              f"{r['learned']['mse']:>11.5f} {r['hpf_tuned']['mse']:>8.5f} {r['raw_integration']['mse']:>8.5f} | "
+              f"{r['structure_ssim']['learned']:.3f}/{r['structure_ssim']['hpf_tuned']:.3f}/{r['structure_ssim']['raw_integration']:.3f}")  # fmt: skip
+    for key in ("scenes3d_clean", "scenes3d_realistic"):
+        if key in report:
+            r = report[key]
+            print(f"\n{key} per scene (SSIM learned / tuned hpf at {r['hpf_best_cutoff_hz']:g} Hz):")
+            for name, a, b in zip(r["streams"], r["learned_per_stream_ssim"], r["hpf_tuned_per_stream_ssim"]):
+                print(f"  {name:<28} {a:.4f} / {b:.4f}")
     if "real" in report:
         print("\nreal recordings: frames, min std, max saturated fraction, constant frames, frames/s")
         for k, v in report["real"].items():
@@ -239,7 +305,7 @@ def main(args: Args) -> int:
         print("\nspeed (frames/s, voxel grid + model, %d threads):" % args.threads)
         for k, v in report["speed"].items():
             print(f"  {k:<10} learned {v['learned_fps']:>8.2f}   hpf {v['hpf_fps']:>8.2f}   ({v['events_per_window']} events/window)")
-    print(f"\nwrote {RESULTS / (args.name + '.json')}")
+    print(f"\nwrote {RESULTS / (args.name + '.json')} ({report['bench_seconds']:.0f} s)")
     return 0
 
 

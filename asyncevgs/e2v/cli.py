@@ -52,11 +52,12 @@ class Train:
     """Train an E2V network on simulated sequences; writes model.pt + train_log.json into --out."""
 
     out: Path  # output folder
-    preset: Literal["firenet-cpu", "firenet-hpf-cpu", "smoke"] = "firenet-cpu"  # recipe (see asyncevgs/e2v/weights/MODEL_CARD.md)
+    preset: Literal["firenet-cpu", "firenet-hpf-cpu", "firenet-hpf-long-cpu", "smoke"] = "firenet-cpu"  # recipe (see asyncevgs/e2v/weights/MODEL_CARD.md)
     iterations: int | None = None  # override the preset's optimiser steps (changes the schedule)
     stop_after: int | None = None  # stop after this many steps of the schedule (same weights as the full run there)
     seed: int = 0  # data, initialisation and batch order
     threads: int = 1  # torch CPU threads
+    init_checkpoint: Path | None = None  # for presets with a first stage: start from this result of it instead of training it
 
     def run(self) -> int:
         from asyncevgs.e2v.train import PRESETS, train
@@ -66,7 +67,7 @@ class Train:
             if self.iterations <= 0:
                 raise InputError(f"--iterations must be positive, got {self.iterations}")
             cfg = dataclasses.replace(cfg, iterations=self.iterations)
-        log = train(cfg, self.out, stop_after=self.stop_after)
+        log = train(cfg, self.out, stop_after=self.stop_after, init_checkpoint=self.init_checkpoint)
         v = log["val"][-1]
         print(f"trained {cfg.arch} ({log['num_parameters']} parameters) in {log['train_seconds']:.0f} s; held-out SSIM {v['ssim']:.4f}; wrote {self.out / 'model.pt'}", file=sys.stdout)
         return 0

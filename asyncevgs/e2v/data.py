@@ -50,6 +50,10 @@ class SequenceConfig:
     max_px_per_sample: float = 0.4  # simulator sampling: largest pixel displacement between samples
     procedural_fraction: float = 0.35  # share of sequences on procedural textures
     hpf_inputs: tuple[float, ...] = ()  # cutoffs (Hz) of high-pass-filter input channels (inputs.py)
+    # share of sequences simulated over the whole sweep with the windows taken at its end; the earlier
+    # events only feed the hpf input states (a long recording's history: the 3D scenes have ~100x more
+    # events before a frame than a 16-window sequence). 0 keeps the first presets' data bit for bit.
+    preroll_fraction: float = 0.0
 
 
 @dataclass
@@ -202,13 +206,15 @@ def make_sequence(seed: int, cfg: SequenceConfig, split: Split = "train") -> Seq
     duration_s = 1.0
     motion = _Motion(rng, lin.shape, W, H, travel_px=speed * duration_s)
     sim = EventSimulator(W, H, esim_cfg, seed=int(rng.integers(0, 2**31)))
+    # drawn last (and only when used) so that sequences without pre-roll stay as they were
+    preroll = cfg.preroll_fraction > 0 and bool(rng.uniform() < cfg.preroll_fraction)
     T_us = int(duration_s * 1e6)
     need = n_per * cfg.num_windows
     parts: list[Events] = []
     have = 0
     s = 0.0
     sim.step(motion.render(lin, 0.0), 0)
-    while have < need and s < 1.0:
+    while (have < need or preroll) and s < 1.0:
         # step so that the sensor moves at most max_px_per_sample
         ds = 1e-3
         m = motion.max_sensor_motion(s, min(s + ds, 1.0))
@@ -225,15 +231,18 @@ def make_sequence(seed: int, cfg: SequenceConfig, split: Split = "train") -> Seq
         raise InputError(f"sequence {seed}: only {len(events)} events; texture too flat")
     n_per = min(n_per, len(events) // cfg.num_windows)
     mk = ModelInput(cfg.num_bins, cfg.hpf_inputs, W, H, t_init=0)
+    first = len(events) - cfg.num_windows * n_per if preroll else 0  # windows start here
+    if first > 0:
+        mk.advance(events[:first])
     voxels = np.zeros((cfg.num_windows, mk.channels, H, W), np.float32)
     gt = np.zeros((cfg.num_windows, H, W), np.float32)
     t_end = np.zeros(cfg.num_windows, np.int64)
     for k in range(cfg.num_windows):
-        win = events[k * n_per : (k + 1) * n_per]
+        win = events[first + k * n_per : first + (k + 1) * n_per]
         voxels[k] = mk.array(win, int(win.t[-1]))
         t_end[k] = int(win.t[-1])
         gt[k] = motion.render(lin, t_end[k] / T_us)
-    used = events[: cfg.num_windows * n_per]
+    used = events[: first + cfg.num_windows * n_per]  # baselines see the pre-roll too
     return Sequence(voxels, np.clip(gt, 0, 1), t_end, used, C, noise)
 
 

@@ -48,6 +48,11 @@ class ModelInput:
             extra.append(f.log_estimate(int(t_end)))
         return np.concatenate([vox, np.stack(extra)]).astype(np.float32)
 
+    def advance(self, events: Events) -> None:
+        """Feed events to the filter states only (no window): a history before the first window."""
+        for f in self.filters:
+            f.update(events)
+
     def __call__(self, events: Events, t_end: int) -> torch.Tensor:
         """Input of one window as a batch of one, float32 tensor [1, channels, H, W]."""
         return torch.from_numpy(self.array(events, t_end))[None]

@@ -1,7 +1,8 @@
 """Training an E2V network on simulated sequences (``asyncevgs e2v train``).
 
 Recipe (presets ``firenet-cpu``: plain FireNet; ``firenet-hpf-cpu``: FireNet with two high-pass-filter
-input channels, the shipped weights, see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
+input channels; ``firenet-hpf-long-cpu``: ``firenet-hpf-cpu`` followed by a second stage on a larger
+pool with long hpf histories, see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
 sequences of 16 count-windows each (``data.py``: still pictures and procedural textures, random smooth
 affine motion, C ~ N(0.18, 0.03), half clean / half v2e-noisy), random flips and 90-degree turns,
 FireNet (38k parameters, sigmoid output), Adam with cosine decay, back-propagation through the whole
@@ -63,11 +64,18 @@ class TrainConfig:
     val_every: int = 100  # steps between held-out evaluations
     threads: int = 1  # torch CPU threads (the machines are shared)
     seed: int = 0  # seeds data, initialisation and batches
+    init: str | None = None  # preset trained first (same seed, same command) whose weights start this run
 
 
 PRESETS: dict[str, TrainConfig] = {
     "firenet-cpu": TrainConfig(),  # plain FireNet (voxel grid only), ~35 min on one CPU core
     "firenet-hpf-cpu": TrainConfig(data=SequenceConfig(hpf_inputs=(1.0, 10.0)), iterations=700),  # + 2 hpf input channels
+    # second stage (issue 4, round 2): continues firenet-hpf-cpu's weights on twice the pool, half of it
+    # with long event histories in the hpf inputs (pre-roll), 600 more steps at half the peak lr
+    "firenet-hpf-long-cpu": TrainConfig(
+        train_sequences=640, data=SequenceConfig(hpf_inputs=(1.0, 10.0), preroll_fraction=0.5), iterations=600, lr=1e-3, warmup=20,
+        init="firenet-hpf-cpu",
+    ),
     "smoke": TrainConfig(
         train_sequences=4, val_sequences=2, data=SequenceConfig(width=32, height=32, num_windows=5), iterations=3, batch=2, val_every=2, warmup=1,
         loss=LossConfig(burn_in=1),
@@ -135,13 +143,34 @@ def _augment(vox: torch.Tensor, gt: torch.Tensor, g: torch.Generator) -> tuple[t
     return torch.rot90(vox, k, (-2, -1)), torch.rot90(gt, k, (-2, -1))
 
 
-def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_after: int | None = None) -> dict:
+def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_after: int | None = None, init_checkpoint: str | Path | None = None) -> dict:
     """Simulate the data, train, write ``model.pt`` and ``train_log.json`` into ``out_dir``; return the log.
 
     ``stop_after`` ends the run after that many steps of the ``cfg.iterations``-step schedule (same
-    weights as the full run's at that step: the learning-rate schedule is unchanged)."""
+    weights as the full run's at that step: the learning-rate schedule is unchanged). A config with
+    ``init`` first trains that preset (same seed and threads) into ``out_dir/init`` and starts from its
+    weights; ``init_checkpoint`` skips that stage and starts from a file holding its result instead."""
     if stop_after is not None and not 0 < stop_after <= cfg.iterations:
         raise InputError(f"stop_after must be in 1..{cfg.iterations}, got {stop_after}")
+    init_info: dict | None = None
+    if cfg.init is not None or init_checkpoint is not None:
+        from asyncevgs.e2v.checkpoint import load_checkpoint
+
+        if init_checkpoint is None:
+            if cfg.init not in PRESETS:
+                raise InputError(f"unknown init preset {cfg.init!r}")
+            from dataclasses import replace
+
+            t = time.time()
+            train(replace(PRESETS[cfg.init], seed=cfg.seed, threads=cfg.threads), Path(out_dir) / "init", progress)
+            init_checkpoint = Path(out_dir) / "init" / "model.pt"
+            init_info = {"preset": cfg.init, "trained_here": True, "seconds": time.time() - t}
+        else:
+            init_info = {"preset": cfg.init, "trained_here": False, "checkpoint": str(init_checkpoint)}
+        init_model = load_checkpoint(init_checkpoint)
+        import hashlib
+
+        init_info["sha256"] = hashlib.sha256(Path(init_checkpoint).read_bytes()).hexdigest()
     steps = cfg.iterations if stop_after is None else stop_after
     from tqdm import tqdm
 
@@ -149,6 +178,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     t_start = time.time()
+    cpu_start = time.process_time()  # wall time includes SIGSTOP pauses by other jobs; CPU time does not
     tr_vox, tr_gt = make_dataset(range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.train_sequences), cfg.data, "train", progress)
     va_vox, va_gt = make_dataset(range(cfg.val_sequences), cfg.data, "heldout", progress)
     tr_vox16 = torch.from_numpy(tr_vox.astype(np.float16))  # halves the pool's memory
@@ -156,6 +186,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     del tr_vox
     t_data = time.time() - t_start
     model = build(cfg)
+    if init_info is not None:
+        model.load_state_dict(init_model.state_dict())  # same arch and config, else a clear torch error
+        model.train()
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
 
     def lr_at(step: int) -> float:
@@ -165,7 +198,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
         return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * p)))
 
     g = torch.Generator().manual_seed(cfg.seed)
-    log: dict = {"config": asdict(cfg), "num_parameters": num_parameters(model), "data_seconds": t_data, "val": [], "loss": []}
+    log: dict = {"config": asdict(cfg), "num_parameters": num_parameters(model), "data_seconds": t_data, "init": init_info, "val": [], "loss": []}
     bar = tqdm(range(steps), desc="training", disable=not progress, file=sys.stderr)
     running = None
     for step in bar:
@@ -186,13 +219,15 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
             v = evaluate(model, va_vox, va_gt, cfg.loss.burn_in)
             v["step"] = step + 1
             v["elapsed_s"] = time.time() - t_start
+            v["cpu_s"] = time.process_time() - cpu_start
             log["val"].append(v)
             print(f"[e2v train] step {step + 1}: held-out SSIM {v['ssim']:.4f} MSE {v['mse']:.5f} ({v['elapsed_s']:.0f} s)", file=sys.stderr, flush=True)
             save_checkpoint(out_dir / "model.pt", model, {"train_step": step + 1})
             write_json(out_dir / "train_log.json", log)
     log["train_seconds"] = time.time() - t_start
+    log["train_cpu_seconds"] = time.process_time() - cpu_start
     log["steps_run"] = steps
-    meta = {"train_step": steps, "schedule_iterations": cfg.iterations, "train_seconds": round(log["train_seconds"], 1), "seed": cfg.seed, "val_ssim": log["val"][-1]["ssim"]}
+    meta = {"train_step": steps, "schedule_iterations": cfg.iterations, "train_seconds": round(log["train_seconds"], 1), "train_cpu_seconds": round(log["train_cpu_seconds"], 1), "seed": cfg.seed, "val_ssim": log["val"][-1]["ssim"]}
     save_checkpoint(out_dir / "model.pt", model, meta)
     write_json(out_dir / "train_log.json", log)
     return log

@@ -36,3 +36,20 @@ def test_dataset_noise_presets() -> None:
     vox, gt = make_dataset(range(2), cfg, "heldout", progress=False)
     assert vox.shape == (2, 3, 5, 16, 16) and gt.shape == (2, 3, 16, 16)
     assert make_sequence(0, cfg, "heldout").noise == "realistic"
+
+
+def test_preroll_takes_windows_at_the_end_and_feeds_the_filters() -> None:
+    base = SequenceConfig(width=24, height=24, num_windows=4, noise="clean", hpf_inputs=(1.0,), events_per_pixel=(0.3, 0.3))
+    pre = make_sequence(5, SequenceConfig(**{**base.__dict__, "preroll_fraction": 1.0}))
+    plain = make_sequence(5, base)
+    # without pre-roll nothing changes (the extra draw happens only when used)
+    same = make_sequence(5, SequenceConfig(**{**base.__dict__, "preroll_fraction": 0.0}))
+    assert np.array_equal(plain.voxels, same.voxels) and np.array_equal(plain.gt, same.gt)
+    n_win = 4 * int(round(0.3 * 24 * 24))
+    assert len(pre.events) > n_win and pre.t_end_us[0] > plain.t_end_us[-1]  # windows come late in the sweep
+    # the hpf input channel of the first window holds the whole history, not just its window
+    from asyncevgs.e2v.inputs import ModelInput
+
+    mk = ModelInput(5, (1.0,), 24, 24, t_init=0)
+    first_win = pre.events[len(pre.events) - n_win : len(pre.events) - n_win + n_win // 4]
+    assert not np.allclose(mk.array(first_win, int(pre.t_end_us[0]))[5], pre.voxels[0, 5])

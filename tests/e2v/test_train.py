@@ -51,3 +51,19 @@ def test_stop_after_equals_the_full_runs_intermediate(tmp_path: Path) -> None:
     log = json.loads((tmp_path / "full" / "train_log.json").read_text())
     part = train(cfg, tmp_path / "part", progress=False, stop_after=2)
     assert part["steps_run"] == 2 and part["val"][-1]["ssim"] == log["val"][0]["ssim"]
+
+
+def test_init_stage_and_init_checkpoint_agree(tmp_path: Path) -> None:
+    first = dataclasses.replace(PRESETS["smoke"], iterations=2, val_every=2)
+    PRESETS["_first"] = first
+    try:
+        second = dataclasses.replace(first, init="_first", lr=1e-3)
+        chained = train(second, tmp_path / "chain", progress=False)
+        assert chained["init"]["trained_here"]
+        solo = train(second, tmp_path / "solo", progress=False, init_checkpoint=tmp_path / "chain" / "init" / "model.pt")
+        assert not solo["init"]["trained_here"] and solo["init"]["sha256"] == chained["init"]["sha256"]
+        assert solo["val"][-1]["ssim"] == chained["val"][-1]["ssim"]
+        fresh = train(dataclasses.replace(second, init=None), tmp_path / "fresh", progress=False)
+        assert fresh["init"] is None and fresh["val"][-1]["ssim"] != chained["val"][-1]["ssim"]
+    finally:
+        del PRESETS["_first"]
