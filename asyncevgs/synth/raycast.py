@@ -310,6 +310,35 @@ def _shade(
     return r, g, b_
 
 
+@numba.njit(cache=True, inline="always", fastmath=True)
+def _supersample(
+    x, y, ss, jx, jy, fx, fy, cx, cy, Rwc, C, active, na, bbox,
+    kind, params, uvscale, density, tex, tint, texels, offsets, sizes, light, ambient, diffuse, background, tmp, tmp2,
+):  # fmt: skip
+    """Mean radiance of ``ss x ss`` rays over pixel (x, y) (jitter jx, jy in [0, 1)); returns (r, g, b,
+    depth of the first ray). One function for the full-frame and the per-pixel kernels (refine.py), so
+    both give bit-identical values."""
+    acc0 = 0.0
+    acc1 = 0.0
+    acc2 = 0.0
+    dep0 = 0.0
+    inv_ss = 1.0 / ss
+    for si in range(ss):
+        for sj in range(ss):
+            r, g, b, dep, hit = _sample(
+                x + (sj + jx) * inv_ss, y + (si + jy) * inv_ss, float(ss), fx, fy, cx, cy, Rwc, C, active, na,
+                bbox, kind, params, uvscale, density, tex, tint, texels, offsets, sizes, light, ambient,
+                diffuse, background, tmp, tmp2,
+            )  # fmt: skip
+            if si == 0 and sj == 0:
+                dep0 = dep
+            acc0 += r
+            acc1 += g
+            acc2 += b
+    norm = 1.0 / (ss * ss)
+    return acc0 * norm, acc1 * norm, acc2 * norm, dep0
+
+
 @numba.njit(cache=True, inline="always")
 def _row_active(bbox, y0, y1, active):
     """Indices of primitives whose screen box meets rows [y0, y1] (culling: most books of a shelf do not)."""
@@ -332,7 +361,6 @@ def _render_kernel(
     """ss x ss stratified samples per pixel; with ``adaptive``, one centre sample per pixel (mip footprint of
     the whole pixel) and the ss x ss grid only where the hit primitive differs from a 4-neighbour's."""
     P = kind.shape[0]
-    inv_ss = 1.0 / ss
     ids = np.full((H, W), -2, np.int64)
     if adaptive:
         for i in range(H):
@@ -364,26 +392,13 @@ def _render_kernel(
                 )  # fmt: skip
                 if not edge:
                     continue
-            acc0 = 0.0
-            acc1 = 0.0
-            acc2 = 0.0
-            dep0 = 0.0
-            for si in range(ss):
-                for sj in range(ss):
-                    r, g, b, dep, hit = _sample(
-                        j + (sj + jx) * inv_ss, i + (si + jy) * inv_ss, float(ss), fx, fy, cx, cy, Rwc, C, active, na,
-                        bbox, kind, params, uvscale, density, tex, tint, texels, offsets, sizes, light, ambient,
-                        diffuse, background, tmp, tmp2,
-                    )  # fmt: skip
-                    if si == 0 and sj == 0:
-                        dep0 = dep
-                    acc0 += r
-                    acc1 += g
-                    acc2 += b
-            norm = 1.0 / (ss * ss)
-            out_rgb[i, j, 0] = acc0 * norm
-            out_rgb[i, j, 1] = acc1 * norm
-            out_rgb[i, j, 2] = acc2 * norm
+            r, g, b, dep0 = _supersample(
+                j, i, ss, jx, jy, fx, fy, cx, cy, Rwc, C, active, na, bbox, kind, params, uvscale, density, tex, tint,
+                texels, offsets, sizes, light, ambient, diffuse, background, tmp, tmp2,
+            )  # fmt: skip
+            out_rgb[i, j, 0] = r
+            out_rgb[i, j, 1] = g
+            out_rgb[i, j, 2] = b
             if not adaptive:
                 out_depth[i, j] = dep0
 

@@ -22,7 +22,7 @@ import numba
 import numpy as np
 
 from asyncevgs.errors import InputError, check_shape
-from asyncevgs.synth.raycast import Renderer, _intersect, _row_active, _sample, _shade, available_cores
+from asyncevgs.synth.raycast import Renderer, _intersect, _row_active, _shade, _supersample, available_cores
 
 __all__ = ["render_pixels", "bisect_samples", "BoundStats"]
 
@@ -45,7 +45,6 @@ def _pixels_kernel(
     tmp = np.empty(3)
     tmp2 = np.empty(3)
     active = np.empty(P, np.int64)
-    inv_ss = 1.0 / ss
     cur = -1
     for m in range(pix.shape[0]):
         v = view[m]
@@ -92,23 +91,13 @@ def _pixels_kernel(
                 out_rgb[m, 1] = g
                 out_rgb[m, 2] = b
                 continue
-        acc0 = 0.0
-        acc1 = 0.0
-        acc2 = 0.0
-        for si in range(ss):
-            for sj in range(ss):
-                r, g, b, dep, hit = _sample(
-                    j + (sj + jx) * inv_ss, i + (si + jy) * inv_ss, float(ss), fx, fy, cx, cy, R, C, active, na,
-                    bbox, kind, params, uvscale, density, tex, tint, texels, offsets, sizes, light, ambient,
-                    diffuse, background, tmp, tmp2,
-                )  # fmt: skip
-                acc0 += r
-                acc1 += g
-                acc2 += b
-        norm = 1.0 / (ss * ss)
-        out_rgb[m, 0] = acc0 * norm
-        out_rgb[m, 1] = acc1 * norm
-        out_rgb[m, 2] = acc2 * norm
+        r, g, b, _ = _supersample(
+            j, i, ss, jx, jy, fx, fy, cx, cy, R, C, active, na, bbox, kind, params, uvscale, density, tex, tint, texels,
+            offsets, sizes, light, ambient, diffuse, background, tmp, tmp2,
+        )  # fmt: skip
+        out_rgb[m, 0] = r
+        out_rgb[m, 1] = g
+        out_rgb[m, 2] = b
 
 
 @numba.njit(cache=True, nogil=True)
