@@ -122,12 +122,10 @@ def _pad_even(r0, r1, ts):
 
 @nb.njit(**_JIT)
 def _pack_rows(i0, i1, ts):
-    """``i0 | i1 << 16`` of the non-empty row range ``[i0, i1]`` padded by :func:`_pad_even`,
-    branch-free."""
-    need = ((i1 - i0) & 1) == 0
-    up = need & (i1 + 1 < ts)
-    dn = need & (not up) & (i0 > 0)
-    return (i0 - (1 if dn else 0)) | ((i1 + (1 if up else 0)) << 16)
+    """``i0 | i1 << 16`` of the non-empty row range ``[i0, i1]`` padded by :func:`_pad_even` (the same
+    padding that raster_bwd applies after trimming a range)."""
+    r0, r1 = _pad_even(i0, i1, ts)
+    return r0 | (r1 << 16)
 
 
 @nb.njit(**_JIT)
