@@ -190,10 +190,8 @@ def _lowpass_alpha(intensity: np.ndarray, dt_us: np.ndarray, cutoff_hz: float, o
         out[i] = 1.0 - np.exp(-2.0 * np.pi * fc * (dt_us[i] * 1e-6))
 
 
-_NO_PIX = np.zeros(0, np.int64)
-_NO_T = np.zeros(0, np.int64)
-_NO_I = np.zeros(0, np.float64)
-_NO_F = np.zeros(0, np.float64)
+_NO_INT = np.zeros(0, np.int64)  # "no extra samples": pixel indices, times
+_NO_F = np.zeros(0, np.float64)  # and intensities / weights
 
 
 class EventSimulator:
@@ -245,7 +243,7 @@ class EventSimulator:
 
         Returns the events in (previous t_us, t_us], sorted by t (int64 us, rounded from the
         interpolated crossing time). The first call only sets the state and returns no events."""
-        return self.step_with_samples(intensity, t_us, _NO_PIX, _NO_T, _NO_I)
+        return self.step_with_samples(intensity, t_us, _NO_INT, _NO_INT, _NO_F)
 
     def step_with_samples(
         self, intensity: np.ndarray, t_us: int, pix: np.ndarray, pix_t_us: np.ndarray, pix_intensity: np.ndarray
