@@ -62,6 +62,7 @@ class Args:
     sequences: int = 12  # held-out generator sequences per noise preset
     scenes: int = 2  # 3D-simulator ``tiny`` scenes per noise preset
     scene3d_seeds: int = 2  # held-out 3D scenes per preset (room, desk, street, shelf) and noise preset
+    scene3d_first_seed: int = SEED_3D  # their first seed (7002.. is a second set, never looked at while designing round 3)
     scene_skip_s: float = 0.2  # 3D sets: seconds left out at the start of each sweep (filters settle)
     sections: str = "synth,scenes,scenes3d,real,speed"  # which parts to run
     name: str = "e2v"  # results file: bench/results/NAME.json
@@ -177,8 +178,8 @@ def scene_streams(noise: str, n: int, seed: int, work: Path) -> list[dict]:
     return out
 
 
-def scene3d_streams(noise: str, n_seeds: int, work: Path, regenerate: bool) -> tuple[list[dict], dict]:
-    """Held-out 3D set: each preset of ``PRESETS_3D`` x seeds SEED_3D.. at 160x90, 1 s, through the CLI
+def scene3d_streams(noise: str, n_seeds: int, work: Path, regenerate: bool, first_seed: int = SEED_3D) -> tuple[list[dict], dict]:
+    """Held-out 3D set: each preset of ``PRESETS_3D`` x seeds ``first_seed``.. at 160x90, 1 s, through the CLI
     (``asyncevgs simulate``). Returns the streams and the simulator's event counts / run times."""
     import subprocess
 
@@ -186,10 +187,10 @@ def scene3d_streams(noise: str, n_seeds: int, work: Path, regenerate: bool) -> t
     out, info = [], {}
     for preset in PRESETS_3D:
         for i in range(n_seeds):
-            root = work / f"{preset}_{noise}_{SEED_3D + i}"
+            root = work / f"{preset}_{noise}_{first_seed + i}"
             if regenerate or not (root / "gt" / "cameras.json").exists():
                 t = time.time()
-                cmd = [str(exe), "simulate", "--preset", preset, "--width", "160", "--height", "90", "--duration", "1", "--seed", str(SEED_3D + i),
+                cmd = [str(exe), "simulate", "--preset", preset, "--width", "160", "--height", "90", "--duration", "1", "--seed", str(first_seed + i),
                        "--noise", noise, "--out", str(root), "--overwrite", "--quiet"]  # fmt: skip
                 subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
                 info[root.name] = {"simulate_s": round(time.time() - t, 1)}
@@ -268,7 +269,8 @@ def main(args: Args) -> int:
             report[f"scenes_{noise}"] = evaluate_streams(scene_streams(noise, n_scene, 500 + args.seed, RESULTS / "e2v_scenes"), model, args.skip)
             print(f"[{time.time() - t0:.0f} s] 3D simulator tiny scenes, {noise}: done", file=sys.stderr, flush=True)
         if "scenes3d" in sections:
-            streams, info = scene3d_streams(noise, 1 if args.quick else args.scene3d_seeds, RESULTS / "e2v_scenes3d", args.regenerate)
+            streams, info = scene3d_streams(noise, 1 if args.quick else args.scene3d_seeds, RESULTS / "e2v_scenes3d", args.regenerate,
+                                           args.scene3d_first_seed)
             skip3d = int(round(args.scene_skip_s * 100.0))  # GT frames are at 100 Hz
             report[f"scenes3d_{noise}"] = evaluate_streams(streams, model, skip3d, extra_skips=(args.skip,))
             report[f"scenes3d_{noise}"]["simulator"] = info

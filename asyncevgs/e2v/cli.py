@@ -52,11 +52,11 @@ class Train:
     """Train an E2V network on simulated sequences; writes model.pt + train_log.json into --out."""
 
     out: Path  # output folder
-    preset: Literal["firenet-cpu", "firenet-hpf-cpu", "firenet-hpf-long-cpu", "smoke"] = "firenet-cpu"  # recipe (see asyncevgs/e2v/weights/MODEL_CARD.md)
+    preset: Literal["firenet-cpu", "firenet-hpf-cpu", "firenet-hpf-long-cpu", "firenet-skip-cpu", "smoke", "smoke-hpf", "smoke-skip"] = "firenet-cpu"  # recipe (see asyncevgs/e2v/weights/MODEL_CARD.md)
     iterations: int | None = None  # override the preset's optimiser steps (changes the schedule)
     stop_after: int | None = None  # stop after this many steps of the schedule (same weights as the full run there)
     seed: int = 0  # data, initialisation and batch order
-    threads: int = 1  # torch CPU threads
+    threads: int = 1  # torch CPU threads and data-simulation processes
     init_checkpoint: Path | None = None  # for presets with a first stage: start from this result of it instead of training it
 
     def run(self) -> int:

@@ -54,6 +54,14 @@ class SequenceConfig:
     # events only feed the hpf input states (a long recording's history: the 3D scenes have ~100x more
     # events before a frame than a 16-window sequence). 0 keeps the first presets' data bit for bit.
     preroll_fraction: float = 0.0
+    # where the windows of a pre-roll sequence sit in the sweep: "end" (the last events) or "random"
+    # (a uniform start, so filter states of every age from a fresh start to a full second are seen)
+    preroll_start: Literal["end", "random"] = "end"
+    # hand shake on top of the smooth motion: a sinusoidal translation per axis with amplitude uniform in
+    # shake_px (sensor pixels) and frequency uniform in shake_hz. It raises the event rate to that of
+    # the 3D presets (~100-300 events per pixel and second) without leaving the picture. (0, 0): none
+    shake_px: tuple[float, float] = (0.0, 0.0)
+    shake_hz: tuple[float, float] = (3.0, 12.0)
 
 
 @dataclass
@@ -148,6 +156,15 @@ class _Motion:
         self.rot_f, self.rot_ph = rng.uniform(0.3, 1.5), rng.uniform(0, 2 * np.pi)
         self.zoom_amp = rng.uniform(-0.25, 0.25) * travel_px / max(width, height)
         self.shear = rng.uniform(-0.05, 0.05)
+        self.shake_amp = np.zeros(2)
+        self.shake_f = np.zeros(2)
+        self.shake_ph = np.zeros(2)
+
+    def add_shake(self, rng: np.random.Generator, amp_px: tuple[float, float], hz: tuple[float, float], duration_s: float) -> None:
+        """Add a sinusoidal hand shake per axis (amplitude in sensor pixels, frequency in Hz)."""
+        self.shake_amp = rng.uniform(amp_px[0], amp_px[1], 2) * self.zoom0
+        self.shake_f = rng.uniform(hz[0], hz[1], 2) * duration_s  # cycles over s in [0, 1]
+        self.shake_ph = rng.uniform(0, 2 * np.pi, 2)
 
     def matrix(self, s: float) -> tuple[np.ndarray, np.ndarray]:
         """(A [2, 2], b [2]): source = A @ (pixel - centre) + b."""
@@ -156,6 +173,8 @@ class _Motion:
         c, sn = np.cos(ang), np.sin(ang)
         A = z * np.array([[c, -sn], [sn, c]]) @ np.array([[1.0, self.shear], [0.0, 1.0]])
         b = self.c0 + self.drift * (s - 0.5) + self.wob_amp * np.sin(2 * np.pi * self.wob_f * s + self.wob_ph)
+        if self.shake_amp.any():
+            b = b + self.shake_amp * np.sin(2 * np.pi * self.shake_f * s + self.shake_ph)
         return A, b
 
     def max_sensor_motion(self, s0: float, s1: float) -> float:
@@ -205,6 +224,8 @@ def make_sequence(seed: int, cfg: SequenceConfig, split: Split = "train") -> Seq
     # generously and simulate in segments until enough events exist
     duration_s = 1.0
     motion = _Motion(rng, lin.shape, W, H, travel_px=speed * duration_s)
+    if cfg.shake_px[1] > 0:  # drawn only when used, so configs without shake keep their data bit for bit
+        motion.add_shake(rng, cfg.shake_px, cfg.shake_hz, duration_s)
     sim = EventSimulator(W, H, esim_cfg, seed=int(rng.integers(0, 2**31)))
     # drawn last (and only when used) so that sequences without pre-roll stay as they were
     preroll = cfg.preroll_fraction > 0 and bool(rng.uniform() < cfg.preroll_fraction)
@@ -231,7 +252,15 @@ def make_sequence(seed: int, cfg: SequenceConfig, split: Split = "train") -> Seq
         raise InputError(f"sequence {seed}: only {len(events)} events; texture too flat")
     n_per = min(n_per, len(events) // cfg.num_windows)
     mk = ModelInput(cfg.num_bins, cfg.hpf_inputs, W, H, t_init=0)
-    first = len(events) - cfg.num_windows * n_per if preroll else 0  # windows start here
+    first = 0  # windows start here
+    if preroll:
+        last = len(events) - cfg.num_windows * n_per
+        if cfg.preroll_start == "end":
+            first = last
+        elif cfg.preroll_start == "random":
+            first = int(rng.integers(0, last + 1))
+        else:
+            raise InputError(f"unknown preroll_start {cfg.preroll_start!r} (end | random)")
     if first > 0:
         mk.advance(events[:first])
     voxels = np.zeros((cfg.num_windows, mk.channels, H, W), np.float32)
@@ -246,23 +275,39 @@ def make_sequence(seed: int, cfg: SequenceConfig, split: Split = "train") -> Seq
     return Sequence(voxels, np.clip(gt, 0, 1), t_end, used, C, noise)
 
 
-def make_dataset(seeds: range | list[int], cfg: SequenceConfig, split: Split = "train", progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def _simulate_one(sd: int, cfg: SequenceConfig, split: Split) -> tuple[np.ndarray, np.ndarray]:
+    """Voxels and GT of seed ``sd``; a flat texture moves on to the next sub-seed (up to 5 tries)."""
+    extra = 10_000_000
+    for attempt in range(5):
+        try:
+            seq = make_sequence(int(sd) + attempt * extra, cfg, split)
+            return seq.voxels, seq.gt
+        except InputError:
+            continue
+    raise InputError(f"could not simulate a sequence for seed {sd}")
+
+
+def make_dataset(seeds: range | list[int], cfg: SequenceConfig, split: Split = "train", progress: bool = True, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Stack sequences: voxels float32 [S, T, B, H, W], gt float32 [S, T, H, W]; flat textures are skipped
-    (the next seed is tried) so the count is exact."""
+    (the next seed is tried) so the count is exact. ``workers`` > 1 simulates in that many processes;
+    every sequence depends on its seed only, so the arrays are the same for any worker count."""
     from tqdm import tqdm
 
-    vox, gts = [], []
-    extra = 10_000_000
-    for sd in tqdm(list(seeds), desc=f"simulating {split} sequences", disable=not progress, file=None):
-        seq = None
-        for attempt in range(5):
-            try:
-                seq = make_sequence(int(sd) + attempt * extra, cfg, split)
-                break
-            except InputError:
-                continue
-        if seq is None:
-            raise InputError(f"could not simulate a sequence for seed {sd}")
-        vox.append(seq.voxels)
-        gts.append(seq.gt)
-    return np.stack(vox), np.stack(gts)
+    seeds = [int(sd) for sd in seeds]
+    bar = tqdm(total=len(seeds), desc=f"simulating {split} sequences", disable=not progress, file=None)
+    results: list[tuple[np.ndarray, np.ndarray]] = []
+    if workers <= 1 or len(seeds) < 2:
+        for sd in seeds:
+            results.append(_simulate_one(sd, cfg, split))
+            bar.update(1)
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        # spawn, not fork: the parent may hold OpenMP thread pools (torch, numba) that a fork would break
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+            for r in ex.map(_simulate_one, seeds, [cfg] * len(seeds), [split] * len(seeds), chunksize=4):
+                results.append(r)
+                bar.update(1)
+    bar.close()
+    return np.stack([r[0] for r in results]), np.stack([r[1] for r in results])

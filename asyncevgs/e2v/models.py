@@ -17,6 +17,7 @@ output activation (``final_activation`` chooses; our trained FireNet uses sigmoi
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
@@ -210,9 +211,18 @@ class FireNetConfig:
     kernel_size: int = 3  # head and ConvGRU kernels
     final_activation: str | None = None  # None as released; "sigmoid" for our trained weights
     hpf_inputs: tuple[float, ...] = ()  # extra input channels: high-pass-filter states at these cutoffs, Hz (inputs.py); () as released
+    # residual output on the hpf inputs: the pre-activation image is a per-frame soft choice among the
+    # scaled hpf states plus the network's correction (see FireNet); needs hpf_inputs. False as released
+    hpf_skip: bool = False
+    # with hpf_skip: whether the layers below the output see the hpf states too. False keeps them to the
+    # voxel grid: seeing the states, they learnt to rebuild the slow filter themselves on our training
+    # data, and that failed on the longer, denser 3D streams (weights/MODEL_CARD.md, round 3)
+    trunk_hpf: bool = True
 
     def __post_init__(self) -> None:
         self.hpf_inputs = tuple(float(c) for c in (self.hpf_inputs or ()))  # checkpoints store a list
+        if self.hpf_skip and not self.hpf_inputs:
+            raise InputError("FireNet hpf_skip needs hpf_inputs (the states it passes through)")
 
 
 class UNetRecurrent(nn.Module):
@@ -291,7 +301,15 @@ class E2VIDRecurrent(nn.Module):
 
 
 class FireNet(nn.Module):
-    """FireNet: voxel grid [B, num_bins (+ len(hpf_inputs)), H, W] -> image [B, 1, H, W], state [2 x [B, C, H, W]]."""
+    """FireNet: voxel grid [B, num_bins (+ len(hpf_inputs)), H, W] -> image [B, 1, H, W], state [2 x [B, C, H, W]].
+
+    With ``hpf_skip`` the image is ``act(sum_k g_k s_k L_k + b + pred(x))``: L_k [B, K, H, W] are the
+    K hpf input channels (log intensity), g [B, K] = softmax of ``gate(log(std_k + 0.01))`` with std_k
+    the spatial std of L_k over the frame (a per-frame choice of cutoff), s_k and b learnt scalars
+    (``skip_scale``, ``skip_bias``). ``pred`` starts at zero, so a fresh model is the filter bank with
+    the gate's starting rule, and the network learns a correction on top: the long memory lives in
+    the filters, which a small recurrent net trained on short sequences does not keep.
+    """
 
     arch = "FireNet"
 
@@ -299,13 +317,32 @@ class FireNet(nn.Module):
         super().__init__()
         self.cfg = cfg or FireNetConfig()
         c, k = self.cfg.base_num_channels, self.cfg.kernel_size
-        self.head = ConvLayer(self.cfg.num_bins + len(self.cfg.hpf_inputs), c, k, padding=k // 2)
+        trunk_in = self.cfg.num_bins + (len(self.cfg.hpf_inputs) if self.cfg.trunk_hpf or not self.cfg.hpf_skip else 0)
+        self.head = ConvLayer(trunk_in, c, k, padding=k // 2)
         self.G1 = ConvGRU(c, c, k)
         self.R1 = ResidualBlock(c, c)
         self.G2 = ConvGRU(c, c, k)
         self.R2 = ResidualBlock(c, c)
         self.pred = ConvLayer(c, 1, 1, activation=None)
         self._final = _activation(self.cfg.final_activation)
+        if self.cfg.hpf_skip:
+            n = len(self.cfg.hpf_inputs)
+            # the choice among the filters is made per frame, from the log spatial std of each filter state:
+            # whether the slow filter can be trusted is a property of the stream (noise and threshold
+            # mismatch inflate its spread), which a gate on learnt features mistook for image content
+            self.gate = nn.Linear(n, n)
+            self.skip_scale = nn.Parameter(torch.ones(n))
+            self.skip_bias = nn.Parameter(torch.zeros(1))
+            with torch.no_grad():
+                for m in (self.pred.conv2d, self.gate):
+                    m.weight.zero_()
+                    m.bias.zero_()
+                # start with a rule that the training refines: prefer the filter with the smallest spread,
+                # logit_k = -4 log std_k, with a head start of 4 log 2 for the slowest (first) filter, i.e.
+                # the 1 Hz / 10 Hz pair switches where the slow state spreads twice as wide as the fast one
+                # (clean 3D scenes ~1.3-1.5, v2e-noisy ~3; measured on the simulator's presets)
+                self.gate.weight.copy_(-4.0 * torch.eye(n))
+                self.gate.bias[0] = 4.0 * math.log(2.0)
 
     @property
     def num_bins(self) -> int:
@@ -313,12 +350,17 @@ class FireNet(nn.Module):
 
     def forward(self, voxel: torch.Tensor, states: list | None = None) -> tuple[torch.Tensor, list]:
         s1, s2 = states if states is not None else (None, None)
-        x = self.head(voxel)
+        x = self.head(voxel if self.cfg.trunk_hpf or not self.cfg.hpf_skip else voxel[:, : self.cfg.num_bins])
         s1 = self.G1(x, s1)
         x = self.R1(s1)
         s2 = self.G2(x, s2)
         x = self.R2(s2)
         img = self.pred(x)
+        if self.cfg.hpf_skip:
+            L = voxel[:, self.cfg.num_bins :]  # [B, K, H, W] hpf log states
+            g = torch.softmax(self.gate(torch.log(L.std((2, 3)) + 0.01)), dim=1)[:, :, None, None]
+            self.last_correction = img  # [B, 1, H, W], read by the training loss (LossConfig.w_correction)
+            img = img + (g * L * self.skip_scale[None, :, None, None]).sum(1, keepdim=True) + self.skip_bias
         return (self._final(img) if self._final is not None else img), [s1, s2]
 
     def config_dict(self) -> dict[str, Any]:

@@ -2,7 +2,8 @@
 
 Recipe (presets ``firenet-cpu``: plain FireNet; ``firenet-hpf-cpu``: FireNet with two high-pass-filter
 input channels; ``firenet-hpf-long-cpu``: ``firenet-hpf-cpu`` followed by a second stage on a larger
-pool with long hpf histories, see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
+pool with long hpf histories; ``firenet-skip-cpu``: the residual FireNet (``hpf_skip``) on
+``firenet-hpf-cpu``'s trunk, see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
 sequences of 16 count-windows each (``data.py``: still pictures and procedural textures, random smooth
 affine motion, C ~ N(0.18, 0.03), half clean / half v2e-noisy), random flips and 90-degree turns,
 FireNet (38k parameters, sigmoid output), Adam with cosine decay, back-propagation through the whole
@@ -24,7 +25,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -45,6 +46,9 @@ class LossConfig:
     w_abs: float = 0.2  # L1 of the raw output (keeps it in range)
     w_temp: float = 0.5  # L1 of temporal differences against the GT's
     burn_in: int = 2  # first windows of a sequence left out of the loss (no state yet)
+    # L1 of the residual FireNet's correction (pre-activation units, hpf_skip models only): a prior that
+    # the chosen filter carries the image and the network only mends it
+    w_correction: float = 0.0
 
 
 @dataclass
@@ -53,19 +57,28 @@ class TrainConfig:
 
     arch: Literal["FireNet", "E2VIDRecurrent"] = "FireNet"  # model family
     base_channels: int = 16  # FireNet width (E2VID: base_num_channels)
+    hpf_skip: bool = False  # FireNet: residual output on the hpf input states (models.FireNet); needs data.hpf_inputs
+    trunk_hpf: bool = True  # FireNet with hpf_skip: the layers below the output see the hpf states too
     train_sequences: int = 320  # simulated training pool size
     val_sequences: int = 24  # held-out sequences (held-out pictures / texture seeds)
     data: SequenceConfig = field(default_factory=SequenceConfig)  # how sequences are simulated
     iterations: int = 900  # optimiser steps
     batch: int = 8  # sequences per step
+    # > 0: truncated back-propagation through time: each step runs the next `chunk` windows of the
+    # batch's sequences, carrying the recurrent state (cut from the graph) over from the previous step;
+    # a new batch is drawn when its sequences end. 0: each step runs whole sequences
+    chunk: int = 0
     lr: float = 2e-3  # Adam peak learning rate (cosine decay to 5 %)
     warmup: int = 30  # linear warm-up steps
     loss: LossConfig = field(default_factory=LossConfig)
     val_every: int = 100  # steps between held-out evaluations
-    threads: int = 1  # torch CPU threads (the machines are shared)
+    threads: int = 1  # torch CPU threads and data-simulation processes (the machines are shared)
     seed: int = 0  # seeds data, initialisation and batches
     init: str | None = None  # preset trained first (same seed, same command) whose weights start this run
+    init_modules: tuple[str, ...] = ()  # top-level modules taken from the init weights (() = all); the rest keep their fresh init
 
+
+_TRUNK = ("head", "G1", "R1", "G2", "R2")  # FireNet layers below the output
 
 PRESETS: dict[str, TrainConfig] = {
     "firenet-cpu": TrainConfig(),  # plain FireNet (voxel grid only), ~35 min on one CPU core
@@ -76,44 +89,82 @@ PRESETS: dict[str, TrainConfig] = {
         train_sequences=640, data=SequenceConfig(hpf_inputs=(1.0, 10.0), preroll_fraction=0.5), iterations=600, lr=1e-3, warmup=20,
         init="firenet-hpf-cpu",
     ),
+    # round 3 (issue 4): the residual FireNet (hpf_skip: it starts as the 1 Hz filter and learns a
+    # correction and a per-frame choice of filter), fresh, on long sequences: 128 windows (hand shake for
+    # 3D-like event rates) trained by truncated back-propagation through time in pieces of 16 windows, 3/4
+    # of them after a pre-roll of random length (the filters must be up to a second old, as in a
+    # recording, while 128 dense windows span only ~0.1-0.3 s)
+    "firenet-skip-cpu": TrainConfig(
+        hpf_skip=True, trunk_hpf=False, train_sequences=256, val_sequences=16, chunk=16, iterations=640, lr=2e-3, warmup=30, loss=LossConfig(w_correction=0.05),
+        data=SequenceConfig(hpf_inputs=(1.0, 10.0), num_windows=128, events_per_pixel=(0.1, 0.6), shake_px=(4.0, 20.0), preroll_fraction=0.75,
+                            preroll_start="random"),
+    ),
     "smoke": TrainConfig(
         train_sequences=4, val_sequences=2, data=SequenceConfig(width=32, height=32, num_windows=5), iterations=3, batch=2, val_every=2, warmup=1,
         loss=LossConfig(burn_in=1),
     ),
+    "smoke-hpf": TrainConfig(
+        train_sequences=4, val_sequences=2, data=SequenceConfig(width=32, height=32, num_windows=5, hpf_inputs=(1.0, 10.0)), iterations=2, batch=2,
+        val_every=2, warmup=1, loss=LossConfig(burn_in=1),
+    ),
+    "smoke-skip": TrainConfig(
+        hpf_skip=True, train_sequences=4, val_sequences=2, batch=2, val_every=2, warmup=1, iterations=3, chunk=3, loss=LossConfig(burn_in=1),
+        data=SequenceConfig(width=32, height=32, num_windows=6, hpf_inputs=(1.0, 10.0), shake_px=(2.0, 5.0)),
+        init="smoke-hpf", init_modules=_TRUNK,
+    ),
 }
-
-
 def build(cfg: TrainConfig) -> FireNet | E2VIDRecurrent:
     """Fresh model for a config (initialised from the torch seed)."""
     if cfg.arch == "FireNet":
-        return FireNet(FireNetConfig(num_bins=cfg.data.num_bins, base_num_channels=cfg.base_channels, final_activation="sigmoid", hpf_inputs=cfg.data.hpf_inputs))
+        return FireNet(FireNetConfig(num_bins=cfg.data.num_bins, base_num_channels=cfg.base_channels, final_activation="sigmoid", hpf_inputs=cfg.data.hpf_inputs,
+                                     hpf_skip=cfg.hpf_skip, trunk_hpf=cfg.trunk_hpf))
     if cfg.arch == "E2VIDRecurrent":
-        if cfg.data.hpf_inputs:
-            raise InputError("hpf_inputs are implemented for FireNet only")
+        if cfg.data.hpf_inputs or cfg.hpf_skip:
+            raise InputError("hpf_inputs / hpf_skip are implemented for FireNet only")
         return E2VIDRecurrent(E2VIDConfig(num_bins=cfg.data.num_bins, base_num_channels=cfg.base_channels))
     raise InputError(f"unknown arch {cfg.arch!r} (FireNet | E2VIDRecurrent)")
 
 
-def sequence_loss(model: torch.nn.Module, vox: torch.Tensor, gt_lin: torch.Tensor, lc: LossConfig) -> torch.Tensor:
-    """Mean loss over a batch of sequences. vox [B, T, bins, H, W], gt_lin [B, T, H, W] linear."""
+def chunk_loss(model: torch.nn.Module, vox: torch.Tensor, gt_lin: torch.Tensor, lc: LossConfig, state: Any = None,
+               prev: tuple[torch.Tensor, torch.Tensor] | None = None, burn_in: int | None = None) -> tuple[torch.Tensor, Any, tuple]:
+    """Mean loss over the windows of a batch of sequence pieces. vox [B, T, bins, H, W], gt_lin [B, T, H, W] linear.
+
+    ``state`` and ``prev`` (last output and GT, for the temporal term) continue an earlier piece of the
+    same sequences; returns (loss, state, prev) for the next piece. ``burn_in`` defaults to ``lc.burn_in``."""
     gt = to_display(gt_lin)
-    state = None
+    burn = lc.burn_in if burn_in is None else burn_in
     total = vox.new_zeros(())
-    prev_out = prev_gt = None
+    prev_out, prev_gt = prev if prev is not None else (None, None)
     n = 0
     for k in range(vox.shape[1]):
         out, state = model(vox[:, k], state)
         o = out[:, 0]
-        if k >= lc.burn_in:
+        if k >= burn:
             g = gt[:, k]
             fit = affine_fit(o, g)
             loss = (fit - g).abs().mean() + lc.w_ssim * (1 - ssim(fit[:, None], g[:, None])).mean() + lc.w_abs * (o - g).abs().mean()
+            if lc.w_correction > 0:
+                loss = loss + lc.w_correction * model.last_correction.abs().mean()
             if prev_out is not None:
                 loss = loss + lc.w_temp * ((o - prev_out) - (g - prev_gt)).abs().mean()
             total = total + loss
             n += 1
         prev_out, prev_gt = o, gt[:, k]
-    return total / max(n, 1)
+    return total / max(n, 1), state, (prev_out, prev_gt)
+
+
+def sequence_loss(model: torch.nn.Module, vox: torch.Tensor, gt_lin: torch.Tensor, lc: LossConfig) -> torch.Tensor:
+    """Mean loss over a batch of whole sequences. vox [B, T, bins, H, W], gt_lin [B, T, H, W] linear."""
+    return chunk_loss(model, vox, gt_lin, lc)[0]
+
+
+def _detach(x: Any) -> Any:
+    """A recurrent state (tensors in lists / tuples) cut from the graph."""
+    if isinstance(x, torch.Tensor):
+        return x.detach()
+    if isinstance(x, (list, tuple)):
+        return type(x)(_detach(v) for v in x)
+    return x
 
 
 @torch.no_grad()
@@ -143,6 +194,21 @@ def _augment(vox: torch.Tensor, gt: torch.Tensor, g: torch.Generator) -> tuple[t
     return torch.rot90(vox, k, (-2, -1)), torch.rot90(gt, k, (-2, -1))
 
 
+def _load_init(model: torch.nn.Module, sd: dict[str, torch.Tensor], modules: tuple[str, ...], source: str | Path | None) -> None:
+    """Copy init weights into ``model``: all of them (same arch and config), or only ``modules``."""
+    if not modules:
+        model.load_state_dict(sd)  # same arch and config, else a clear torch error
+        return
+    own = model.state_dict()
+    take = {k: v for k, v in sd.items() if k.split(".")[0] in modules}
+    wanted = [k for k in own if k.split(".")[0] in modules]
+    missing = sorted(set(wanted) - set(take))
+    bad = [k for k in take if k not in own or own[k].shape != take[k].shape]
+    if missing or bad or not take:
+        raise InputError(f"init weights do not fit modules {modules}: missing {missing[:3]}, mismatched {bad[:3]}", source)
+    model.load_state_dict(take, strict=False)
+
+
 def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_after: int | None = None, init_checkpoint: str | Path | None = None) -> dict:
     """Simulate the data, train, write ``model.pt`` and ``train_log.json`` into ``out_dir``; return the log.
 
@@ -150,6 +216,10 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     weights as the full run's at that step: the learning-rate schedule is unchanged). A config with
     ``init`` first trains that preset (same seed and threads) into ``out_dir/init`` and starts from its
     weights; ``init_checkpoint`` skips that stage and starts from a file holding its result instead."""
+    if cfg.loss.w_correction > 0 and not cfg.hpf_skip:
+        raise InputError("loss.w_correction penalises the hpf_skip correction: set hpf_skip or w_correction = 0")
+    if cfg.chunk < 0:
+        raise InputError(f"chunk must be >= 0 windows, got {cfg.chunk}")
     if stop_after is not None and not 0 < stop_after <= cfg.iterations:
         raise InputError(f"stop_after must be in 1..{cfg.iterations}, got {stop_after}")
     init_info: dict | None = None
@@ -179,15 +249,16 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     torch.manual_seed(cfg.seed)
     t_start = time.time()
     cpu_start = time.process_time()  # wall time includes SIGSTOP pauses by other jobs; CPU time does not
-    tr_vox, tr_gt = make_dataset(range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.train_sequences), cfg.data, "train", progress)
-    va_vox, va_gt = make_dataset(range(cfg.val_sequences), cfg.data, "heldout", progress)
+    tr_vox, tr_gt = make_dataset(range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.train_sequences), cfg.data, "train", progress, workers=cfg.threads)
+    va_vox, va_gt = make_dataset(range(cfg.val_sequences), cfg.data, "heldout", progress, workers=cfg.threads)
     tr_vox16 = torch.from_numpy(tr_vox.astype(np.float16))  # halves the pool's memory
     tr_gt_t = torch.from_numpy(tr_gt)
     del tr_vox
     t_data = time.time() - t_start
     model = build(cfg)
     if init_info is not None:
-        model.load_state_dict(init_model.state_dict())  # same arch and config, else a clear torch error
+        _load_init(model, init_model.state_dict(), cfg.init_modules, init_checkpoint)
+        init_info["modules"] = list(cfg.init_modules) or "all"
         model.train()
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
 
@@ -201,16 +272,24 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     log: dict = {"config": asdict(cfg), "num_parameters": num_parameters(model), "data_seconds": t_data, "init": init_info, "val": [], "loss": []}
     bar = tqdm(range(steps), desc="training", disable=not progress, file=sys.stderr)
     running = None
+    T = tr_vox16.shape[1]
+    chunk = cfg.chunk if 0 < cfg.chunk < T else T
+    pos, state, prev = 0, None, None
     for step in bar:
         for pg in opt.param_groups:
             pg["lr"] = lr_at(step)
-        idx = torch.randint(0, tr_vox16.shape[0], (cfg.batch,), generator=g)
-        vox, gt = _augment(tr_vox16[idx].float(), tr_gt_t[idx], g)
-        loss = sequence_loss(model, vox, gt, cfg.loss)
+        if pos == 0:  # a new batch of sequences
+            idx = torch.randint(0, tr_vox16.shape[0], (cfg.batch,), generator=g)
+            vox, gt = _augment(tr_vox16[idx].float(), tr_gt_t[idx], g)
+            state = prev = None
+        loss, state, prev = chunk_loss(model, vox[:, pos : pos + chunk], gt[:, pos : pos + chunk], cfg.loss, state, prev,
+                                       burn_in=cfg.loss.burn_in if pos == 0 else 0)  # fmt: skip
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
+        state, prev = _detach(state), _detach(prev)
+        pos = pos + chunk if pos + chunk < T else 0
         running = loss.item() if running is None else 0.95 * running + 0.05 * loss.item()
         if step % 10 == 0:
             log["loss"].append([step, running])

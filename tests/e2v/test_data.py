@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from asyncevgs.e2v.data import HELDOUT_IMAGES, TRAIN_IMAGES, SequenceConfig, make_dataset, make_sequence
+from asyncevgs.errors import InputError
 
 
 def test_splits_disjoint() -> None:
@@ -53,3 +55,33 @@ def test_preroll_takes_windows_at_the_end_and_feeds_the_filters() -> None:
     mk = ModelInput(5, (1.0,), 24, 24, t_init=0)
     first_win = pre.events[len(pre.events) - n_win : len(pre.events) - n_win + n_win // 4]
     assert not np.allclose(mk.array(first_win, int(pre.t_end_us[0]))[5], pre.voxels[0, 5])
+
+
+def test_preroll_at_a_random_start() -> None:
+    base = SequenceConfig(width=24, height=24, num_windows=3, noise="clean", hpf_inputs=(1.0,), events_per_pixel=(0.2, 0.2), preroll_fraction=1.0)
+    ends = [make_sequence(s, base) for s in range(4)]
+    rand = [make_sequence(s, SequenceConfig(**{**base.__dict__, "preroll_start": "random"})) for s in range(4)]
+    for e, r in zip(ends, rand):
+        assert r.t_end_us[-1] <= e.t_end_us[-1] and len(r.events) <= len(e.events)  # windows lie inside the same sweep
+    assert any(r.t_end_us[0] < e.t_end_us[0] for e, r in zip(ends, rand))  # not all at the end
+    with pytest.raises(InputError, match="preroll_start"):
+        make_sequence(0, SequenceConfig(**{**base.__dict__, "preroll_start": "middle"}))  # type: ignore[arg-type]
+
+
+def test_dataset_same_for_any_worker_count() -> None:
+    cfg = SequenceConfig(width=16, height=16, num_windows=3, hpf_inputs=(1.0,), preroll_fraction=0.5, preroll_start="random")
+    v1, g1 = make_dataset(range(5), cfg, progress=False, workers=1)
+    v2, g2 = make_dataset(range(5), cfg, progress=False, workers=2)
+    assert np.array_equal(v1, v2) and np.array_equal(g1, g2)
+
+
+def test_hand_shake_raises_the_event_rate() -> None:
+    base = SequenceConfig(width=32, height=32, num_windows=4, noise="clean", events_per_pixel=(5.0, 5.0))  # asks for more events than exist
+    plain = make_sequence(3, base)
+    again = make_sequence(3, SequenceConfig(**{**base.__dict__, "shake_px": (0.0, 0.0)}))
+    assert np.array_equal(plain.voxels, again.voxels)  # no shake: the data stay as they were
+    shaken = make_sequence(3, SequenceConfig(**{**base.__dict__, "shake_px": (8.0, 12.0)}))
+    def rate(q) -> float:  # events per second up to the last window (the simulation stops once it has enough)
+        return len(q.events) / q.t_end_us[-1]
+
+    assert rate(shaken) > 2 * rate(plain)

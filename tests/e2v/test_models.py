@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -169,3 +170,33 @@ def test_firenet_with_hpf_inputs(tmp_path: Path) -> None:
     assert model_input_for(FireNet(), 12, 10)(ev, 31).shape == (1, 5, 10, 12)
     out, _ = m2(x)
     assert out.shape == (1, 1, 10, 12)
+
+
+def test_firenet_hpf_skip_starts_as_the_slow_filter(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    m = FireNet(FireNetConfig(final_activation="sigmoid", hpf_inputs=(1.0, 10.0), hpf_skip=True))
+    x = torch.randn(2, 7, 12, 10, dtype=torch.float32)
+    x[0, 5] *= 3  # frame 0: the slow state spreads 3x wider (noisy stream): the fast filter is chosen
+    out, state = m(x)
+    # the gate's starting rule: logit_k = -4 log(std L_k + 0.01) (+ 4 log 2 for the slow filter), per frame
+    sd = x[:, 5:].std((2, 3))
+    w = torch.softmax(-4 * torch.log(sd + 0.01) + torch.tensor([4 * float(np.log(2.0)), 0.0]), 1)[:, :, None, None]
+    ref = torch.sigmoid(w[:, 0:1] * x[:, 5:6] + w[:, 1:2] * x[:, 6:7])  # zero correction: the filters pass through
+    assert torch.allclose(out, ref, atol=1e-6) and w[0, 0] < 0.3 < 0.7 < w[1, 0]
+    # the second window still passes the filters through: the zero output layers ignore the state
+    out2, _ = m(x.flip(-1), state)
+    assert torch.allclose(out2, ref.flip(-1), atol=1e-6)
+    # trainable: the gate and correction get gradients, and a checkpoint round trip keeps them
+    out.sum().backward()
+    assert m.gate.weight.grad.abs().sum() > 0 and m.pred.conv2d.weight.grad.abs().sum() > 0 and m.skip_scale.grad is not None
+    with torch.no_grad():
+        m.pred.conv2d.weight.normal_()
+    save_checkpoint(tmp_path / "s.pt", m)
+    m2 = load_checkpoint(tmp_path / "s.pt")
+    assert m2.cfg.hpf_skip and torch.equal(m2(x)[0], m.eval()(x)[0])
+    assert not any(k.startswith(("gate", "skip")) for k in FireNet(FireNetConfig(hpf_inputs=(1.0,))).state_dict())  # released layout untouched
+
+
+def test_firenet_hpf_skip_needs_hpf_inputs() -> None:
+    with pytest.raises(InputError, match="hpf_skip needs hpf_inputs"):
+        FireNetConfig(hpf_skip=True)

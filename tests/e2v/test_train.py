@@ -67,3 +67,57 @@ def test_init_stage_and_init_checkpoint_agree(tmp_path: Path) -> None:
         assert fresh["init"] is None and fresh["val"][-1]["ssim"] != chained["val"][-1]["ssim"]
     finally:
         del PRESETS["_first"]
+
+
+def test_init_modules_take_the_trunk_only() -> None:
+    import pytest
+
+    from asyncevgs.e2v.train import _TRUNK, _load_init, build
+    from asyncevgs.errors import InputError
+
+    torch.manual_seed(0)
+    src = build(PRESETS["smoke-hpf"])
+    dst = build(PRESETS["smoke-skip"])
+    _load_init(dst, src.state_dict(), _TRUNK, "src.pt")
+    own, given = dst.state_dict(), src.state_dict()
+    assert all(torch.equal(own[k], given[k]) for k in given if k.split(".")[0] in _TRUNK)
+    assert not dst.pred.conv2d.weight.any() and torch.equal(dst.gate.weight, build(PRESETS["smoke-skip"]).gate.weight)  # output layers keep their start
+    plain = build(PRESETS["smoke"])  # 5 input channels: the head does not fit
+    with pytest.raises(InputError, match="do not fit"):
+        _load_init(dst, plain.state_dict(), _TRUNK, "plain.pt")
+
+
+def test_smoke_skip_preset_chains_its_first_stage(tmp_path: Path) -> None:
+    log = train(PRESETS["smoke-skip"], tmp_path / "s", progress=False)
+    assert log["init"]["trained_here"] and log["init"]["modules"] == list(PRESETS["smoke-skip"].init_modules)
+    assert load_checkpoint(tmp_path / "s" / "model.pt").cfg.hpf_skip
+
+
+def test_chunk_loss_pieces_add_up_to_the_whole_sequence() -> None:
+    from asyncevgs.e2v.data import SequenceConfig, make_dataset
+    from asyncevgs.e2v.train import LossConfig, TrainConfig, build, chunk_loss
+
+    cfg = TrainConfig(hpf_skip=True, data=SequenceConfig(width=20, height=20, num_windows=6, hpf_inputs=(1.0, 10.0)))
+    vox, gt = make_dataset(range(2), cfg.data, progress=False)
+    torch.manual_seed(0)
+    model = build(cfg)
+    with torch.no_grad():
+        model.pred.conv2d.weight.normal_(0, 0.1)  # a non-trivial correction, so the carried state matters
+    v, g = torch.from_numpy(vox), torch.from_numpy(gt)
+    lc = LossConfig(burn_in=1)
+    with torch.no_grad():
+        whole, _, _ = chunk_loss(model, v, g, lc)
+        a, state, prev = chunk_loss(model, v[:, :4], g[:, :4], lc)
+        b, _, _ = chunk_loss(model, v[:, 4:], g[:, 4:], lc, state, prev, burn_in=0)
+        cold, _, _ = chunk_loss(model, v[:, 4:], g[:, 4:], lc, burn_in=0)  # without the carried state
+    assert torch.allclose(whole * 5, a * 3 + b * 2, rtol=1e-5)
+    assert not torch.allclose(whole * 5, a * 3 + cold * 2, rtol=1e-5)
+
+
+def test_chunk_of_the_whole_length_is_plain_training(tmp_path: Path) -> None:
+    cfg = PRESETS["smoke"]
+    plain = train(cfg, tmp_path / "a", progress=False)
+    whole = train(dataclasses.replace(cfg, chunk=cfg.data.num_windows), tmp_path / "b", progress=False)
+    assert plain["val"][-1]["ssim"] == whole["val"][-1]["ssim"]
+    pieces = train(dataclasses.replace(cfg, chunk=2), tmp_path / "c", progress=False)
+    assert pieces["val"][-1]["ssim"] != plain["val"][-1]["ssim"]
