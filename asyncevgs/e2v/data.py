@@ -58,8 +58,8 @@ class SequenceConfig:
     # (a uniform start, so filter states of every age from a fresh start to a full second are seen)
     preroll_start: Literal["end", "random"] = "end"
     # hand shake on top of the smooth motion: a sinusoidal translation per axis with amplitude uniform in
-    # shake_px (sensor pixels) and frequency uniform in shake_hz. It raises the event rate to that of
-    # the 3D presets (~100-300 events per pixel and second) without leaving the picture. (0, 0): none
+    # shake_px (sensor pixels) and frequency uniform in shake_hz. It raises the event rate toward that of
+    # the 3D presets (~170-400 events per pixel and second at 160x90) without leaving the picture. (0, 0): none
     shake_px: tuple[float, float] = (0.0, 0.0)
     shake_hz: tuple[float, float] = (3.0, 12.0)
 

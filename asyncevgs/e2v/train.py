@@ -2,8 +2,8 @@
 
 Recipe (presets ``firenet-cpu``: plain FireNet; ``firenet-hpf-cpu``: FireNet with two high-pass-filter
 input channels; ``firenet-hpf-long-cpu``: ``firenet-hpf-cpu`` followed by a second stage on a larger
-pool with long hpf histories; ``firenet-skip-cpu``: the residual FireNet (``hpf_skip``) on
-``firenet-hpf-cpu``'s trunk, see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
+pool with long hpf histories; ``firenet-skip-cpu``: the residual FireNet (``hpf_skip``) on long
+sequences trained in chunks, see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
 sequences of 16 count-windows each (``data.py``: still pictures and procedural textures, random smooth
 affine motion, C ~ N(0.18, 0.03), half clean / half v2e-noisy), random flips and 90-degree turns,
 FireNet (38k parameters, sigmoid output), Adam with cosine decay, back-propagation through the whole
@@ -89,8 +89,8 @@ PRESETS: dict[str, TrainConfig] = {
         train_sequences=640, data=SequenceConfig(hpf_inputs=(1.0, 10.0), preroll_fraction=0.5), iterations=600, lr=1e-3, warmup=20,
         init="firenet-hpf-cpu",
     ),
-    # round 3 (issue 4): the residual FireNet (hpf_skip: it starts as the 1 Hz filter and learns a
-    # correction and a per-frame choice of filter), fresh, on long sequences: 128 windows (hand shake for
+    # round 3 (issue 4, not shipped): the residual FireNet (hpf_skip: it starts as the filter bank with
+    # the gate's spread rule and learns a correction), fresh, on long sequences: 128 windows (hand shake for
     # 3D-like event rates) trained by truncated back-propagation through time in pieces of 16 windows, 3/4
     # of them after a pre-roll of random length (the filters must be up to a second old, as in a
     # recording, while 128 dense windows span only ~0.1-0.3 s)
@@ -113,6 +113,8 @@ PRESETS: dict[str, TrainConfig] = {
         init="smoke-hpf", init_modules=_TRUNK,
     ),
 }
+
+
 def build(cfg: TrainConfig) -> FireNet | E2VIDRecurrent:
     """Fresh model for a config (initialised from the torch seed)."""
     if cfg.arch == "FireNet":
