@@ -1,0 +1,148 @@
+"""Experiment (issue 4): is the training data the gap? Fine-tune an E2V network on 3D-simulator scenes of
+some presets and score it on the *other* presets (held out by preset, not only by seed).
+
+    .venv/bin/python bench/e2v_3d_finetune.py [--init PATH] [--steps 200] [--train-presets room,desk]
+
+1. Simulates training scenes (``asyncevgs.synth.simulate``: presets ``train_presets`` x seeds 8000.. x
+   clean / realistic, 96x54, 1 s, GT event-camera frames at ``gt_hz``), cached under
+   bench/results/e2v_3d_train/.
+2. Every GT interval is one window (~0.26 events per pixel at 1 kHz, near the 0.35 of evaluation); the
+   model input (voxel grid + hpf states) runs over the whole scene, and the windows are cut into
+   sequences of ``seq_windows`` (the filters keep the history before each sequence, the network starts
+   fresh), trained by truncated BPTT in pieces of ``chunk`` windows (``train.chunk_loss``).
+3. Scores learned vs tuned hpf on the held-out 3D scenes of the remaining presets (bench/e2v.py's
+   cached set, seeds 7000.. and 7002) with bench/e2v.py's protocol. Writes bench/results/NAME.json.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "bench"))
+
+import e2v as B  # noqa: E402
+
+from asyncevgs.e2v.checkpoint import SHIPPED_WEIGHTS, load_checkpoint, save_checkpoint  # noqa: E402
+from asyncevgs.e2v.inputs import model_input_for  # noqa: E402
+from asyncevgs.e2v.train import LossConfig, _augment, _detach, chunk_loss  # noqa: E402
+
+
+@dataclass
+class Args:
+    init: Path = SHIPPED_WEIGHTS  # weights to start from (their architecture is kept)
+    train_presets: str = "room,desk"  # 3D presets used for training; the others are the test set
+    seeds: int = 3  # training scenes per preset and noise preset (seeds 8000..)
+    gt_hz: float = 1000.0  # GT frame rate of the training scenes (one window per GT interval)
+    seq_windows: int = 128  # windows per training sequence
+    chunk: int = 16  # windows per back-propagation piece
+    batch: int = 4  # sequences per step
+    steps: int = 200  # optimiser steps
+    lr: float = 5e-4  # Adam, cosine to 5 %
+    threads: int = 2  # torch threads
+    seed: int = 0  # batches and augmentation
+    name: str = "e2v_3d_finetune"  # results: bench/results/NAME.json, weights NAME_model.pt
+
+
+def simulate_training_scenes(a: Args) -> list[Path]:
+    from asyncevgs.synth.simulate import SimConfig, simulate
+
+    out = []
+    for preset in a.train_presets.split(","):
+        for noise in ("clean", "realistic"):
+            for i in range(a.seeds):
+                root = B.RESULTS / "e2v_3d_train" / f"{preset}_{noise}_{8000 + i}"
+                if not (root / "gt" / "cameras.json").exists():
+                    base = SimConfig()
+                    cfg = replace(base, preset=preset, seed=8000 + i, noise=noise, duration_s=1.0, gt_event_rate_hz=a.gt_hz, n_test=1,
+                                  rgb=replace(base.rgb, width=96, height=54), event=replace(base.event, width=96, height=54))  # fmt: skip
+                    t = time.time()
+                    simulate(cfg, root, overwrite=True, progress=False)
+                    print(f"simulated {root.name} in {time.time() - t:.0f} s", file=sys.stderr, flush=True)
+                out.append(root)
+    return out
+
+
+def scene_sequences(root: Path, model: torch.nn.Module, seq_windows: int) -> tuple[np.ndarray, np.ndarray]:
+    """Windows between GT frames -> (inputs float16 [S, T, C, H, W], GT linear float32 [S, T, H, W])."""
+    s = B._load_scene(root)
+    ev, W, H, times = s["events"], s["width"], s["height"], s["times"]
+    mk = model_input_for(model, W, H, int(ev.t[0]))
+    cuts = np.searchsorted(ev.t, times, side="right")
+    x = np.zeros((len(times), mk.channels, H, W), np.float16)
+    start = 0
+    for k, end in enumerate(cuts):
+        x[k] = mk.array(ev[start : int(end)], int(times[k]))
+        start = int(end)
+    n = len(times) // seq_windows
+    return x[: n * seq_windows].reshape(n, seq_windows, *x.shape[1:]), s["gt"][: n * seq_windows].reshape(n, seq_windows, H, W)
+
+
+def main(a: Args) -> int:
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(a.seed)
+    model = load_checkpoint(a.init)
+    roots = simulate_training_scenes(a)
+    parts = [scene_sequences(r, model, a.seq_windows) for r in roots]
+    vox = torch.from_numpy(np.concatenate([p[0] for p in parts]))
+    gt = torch.from_numpy(np.concatenate([p[1] for p in parts]))
+    print(f"training pool: {tuple(vox.shape)} from {len(roots)} scenes", file=sys.stderr, flush=True)
+    model.train()
+    opt = torch.optim.Adam(model.parameters(), lr=a.lr)
+    g = torch.Generator().manual_seed(a.seed)
+    lc = LossConfig(burn_in=2)
+    T = vox.shape[1]
+    pos, state, prev = 0, None, None
+    t0 = time.time()
+    losses = []
+    for step in range(a.steps):
+        for pg in opt.param_groups:
+            pg["lr"] = a.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * step / a.steps)))
+        if pos == 0:
+            idx = torch.randint(0, vox.shape[0], (a.batch,), generator=g)
+            xb, gb = _augment(vox[idx].float(), gt[idx], g)
+            state = prev = None
+        loss, state, prev = chunk_loss(model, xb[:, pos : pos + a.chunk], gb[:, pos : pos + a.chunk], lc, state, prev, burn_in=2 if pos == 0 else 0)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        state, prev = _detach(state), _detach(prev)
+        pos = pos + a.chunk if pos + a.chunk < T else 0
+        losses.append(loss.item())
+        if (step + 1) % 20 == 0:
+            print(f"step {step + 1}: loss {np.mean(losses[-20:]):.4f} ({time.time() - t0:.0f} s)", file=sys.stderr, flush=True)
+    model.eval()
+    save_checkpoint(B.RESULTS / f"{a.name}_model.pt", model, {"train_step": a.steps, "init": str(a.init)})
+    train_s = time.time() - t0
+    test_presets = [p for p in B.PRESETS_3D if p not in a.train_presets.split(",")]
+    report: dict = {"args": {k: str(v) for k, v in vars(a).items()}, "train_seconds": train_s, "pool": list(vox.shape), "test_presets": test_presets}
+    init_model = load_checkpoint(a.init)
+    for noise in ("clean", "realistic"):
+        streams = [B._load_scene(B.RESULTS / "e2v_scenes3d" / f"{p}_{noise}_{sd}") for p in test_presets for sd in (7000, 7001, 7002)
+                   if (B.RESULTS / "e2v_scenes3d" / f"{p}_{noise}_{sd}" / "gt" / "cameras.json").exists()]  # fmt: skip
+        r = B.evaluate_streams(streams, model, 20)
+        r0 = B.evaluate_streams(streams, init_model, 20)
+        report[noise] = {"finetuned": r["learned"], "init": r0["learned"], "hpf_tuned": r["hpf_tuned"], "hpf_cutoff_hz": r["hpf_best_cutoff_hz"],
+                         "raw": r["raw_integration"], "streams": r["streams"], "finetuned_per_stream": r["learned_per_stream_ssim"],
+                         "init_per_stream": r0["learned_per_stream_ssim"], "hpf_per_stream": r["hpf_tuned_per_stream_ssim"]}  # fmt: skip
+        x = report[noise]
+        print(f"{noise:<10} held-out presets {test_presets}: fine-tuned {x['finetuned']['ssim']:.4f}  init {x['init']['ssim']:.4f}  "
+              f"hpf {x['hpf_tuned']['ssim']:.4f} ({x['hpf_cutoff_hz']:g} Hz)  raw {x['raw']['ssim']:.4f}  [{len(streams)} scenes]")  # fmt: skip
+    (B.RESULTS / f"{a.name}.json").write_text(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {B.RESULTS / (a.name + '.json')}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(tyro.cli(Args)))
