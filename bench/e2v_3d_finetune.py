@@ -9,7 +9,7 @@ some presets and score it on the *other* presets (held out by preset, not only b
 2. Every GT interval is one window (~0.26 events per pixel at 1 kHz, near the 0.35 of evaluation); the
    model input (voxel grid + hpf states) runs over the whole scene, and the windows are cut into
    sequences of ``seq_windows`` (the filters keep the history before each sequence, the network starts
-   fresh), trained by truncated BPTT in pieces of ``chunk`` windows (``train.chunk_loss``).
+   fresh), trained by truncated BPTT in pieces of ``chunk`` windows (``train.optimise``).
 3. Scores learned vs tuned hpf on the held-out 3D scenes of the remaining presets (bench/e2v.py's
    cached set, seeds 7000.. and 7002) with bench/e2v.py's protocol. Writes bench/results/NAME.json.
 """
@@ -17,7 +17,6 @@ some presets and score it on the *other* presets (held out by preset, not only b
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -35,7 +34,7 @@ import e2v as B  # noqa: E402
 
 from asyncevgs.e2v.checkpoint import SHIPPED_WEIGHTS, load_checkpoint, save_checkpoint  # noqa: E402
 from asyncevgs.e2v.inputs import model_input_for  # noqa: E402
-from asyncevgs.e2v.train import LossConfig, _augment, _detach, chunk_loss  # noqa: E402
+from asyncevgs.e2v.train import LossConfig, cosine_lr, optimise  # noqa: E402
 
 
 @dataclass
@@ -98,28 +97,11 @@ def main(a: Args) -> int:
     gt = torch.from_numpy(np.concatenate([p[1] for p in parts]))
     print(f"training pool: {tuple(vox.shape)} from {len(roots)} scenes", file=sys.stderr, flush=True)
     model.train()
-    opt = torch.optim.Adam(model.parameters(), lr=a.lr)
     g = torch.Generator().manual_seed(a.seed)
-    lc = LossConfig(burn_in=2)
-    T = vox.shape[1]
-    pos, state, prev = 0, None, None
     t0 = time.time()
     losses = []
-    for step in range(a.steps):
-        for pg in opt.param_groups:
-            pg["lr"] = a.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * step / a.steps)))
-        if pos == 0:
-            idx = torch.randint(0, vox.shape[0], (a.batch,), generator=g)
-            xb, gb = _augment(vox[idx].float(), gt[idx], g)
-            state = prev = None
-        loss, state, prev = chunk_loss(model, xb[:, pos : pos + a.chunk], gb[:, pos : pos + a.chunk], lc, state, prev, burn_in=2 if pos == 0 else 0)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
-        state, prev = _detach(state), _detach(prev)
-        pos = pos + a.chunk if pos + a.chunk < T else 0
-        losses.append(loss.item())
+    for step, loss in optimise(model, vox, gt, a.steps, cosine_lr(a.lr, 0, a.steps), a.batch, a.chunk, LossConfig(burn_in=2), g):
+        losses.append(loss)
         if (step + 1) % 20 == 0:
             print(f"step {step + 1}: loss {np.mean(losses[-20:]):.4f} ({time.time() - t0:.0f} s)", file=sys.stderr, flush=True)
     model.eval()

@@ -317,8 +317,8 @@ class FireNet(nn.Module):
         super().__init__()
         self.cfg = cfg or FireNetConfig()
         c, k = self.cfg.base_num_channels, self.cfg.kernel_size
-        trunk_in = self.cfg.num_bins + (len(self.cfg.hpf_inputs) if self.cfg.trunk_hpf or not self.cfg.hpf_skip else 0)
-        self.head = ConvLayer(trunk_in, c, k, padding=k // 2)
+        self._trunk_in = self.cfg.num_bins + (len(self.cfg.hpf_inputs) if self.cfg.trunk_hpf or not self.cfg.hpf_skip else 0)  # input channels the layers see
+        self.head = ConvLayer(self._trunk_in, c, k, padding=k // 2)
         self.G1 = ConvGRU(c, c, k)
         self.R1 = ResidualBlock(c, c)
         self.G2 = ConvGRU(c, c, k)
@@ -350,7 +350,7 @@ class FireNet(nn.Module):
 
     def forward(self, voxel: torch.Tensor, states: list | None = None) -> tuple[torch.Tensor, list]:
         s1, s2 = states if states is not None else (None, None)
-        x = self.head(voxel if self.cfg.trunk_hpf or not self.cfg.hpf_skip else voxel[:, : self.cfg.num_bins])
+        x = self.head(voxel[:, : self._trunk_in])
         s1 = self.G1(x, s1)
         x = self.R1(s1)
         s2 = self.G2(x, s2)

@@ -25,6 +25,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from collections.abc import Callable, Iterator
 from typing import Any, Literal
 
 import numpy as np
@@ -196,6 +197,48 @@ def _augment(vox: torch.Tensor, gt: torch.Tensor, g: torch.Generator) -> tuple[t
     return torch.rot90(vox, k, (-2, -1)), torch.rot90(gt, k, (-2, -1))
 
 
+def cosine_lr(peak: float, warmup: int, iterations: int) -> Callable[[int], float]:
+    """Learning rate at a step: linear warm-up over ``warmup`` steps, then cosine decay to 5 % of ``peak``."""
+
+    def lr_at(step: int) -> float:
+        if step < warmup:
+            return peak * (step + 1) / warmup
+        p = (step - warmup) / max(1, iterations - warmup)
+        return peak * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * p)))
+
+    return lr_at
+
+
+def optimise(model: torch.nn.Module, vox16: torch.Tensor, gt: torch.Tensor, steps: int, lr_at: Callable[[int], float], batch: int, chunk: int,
+             lc: LossConfig, g: torch.Generator) -> Iterator[tuple[int, float]]:
+    """Adam steps over a pool of sequences; yields (step, loss) after each.
+
+    vox16 [S, T, C, H, W] (float16 to halve memory), gt [S, T, H, W] linear. Each step draws ``batch``
+    sequences (random flip / turn, ``g``) and runs them whole, or, with 0 < ``chunk`` < T, their next
+    ``chunk`` windows with the recurrent state carried over (truncated BPTT; a new batch when they end).
+    Gradients are clipped to norm 1."""
+    opt = torch.optim.Adam(model.parameters(), lr=lr_at(0))
+    T = vox16.shape[1]
+    chunk = chunk if 0 < chunk < T else T
+    pos, state, prev = 0, None, None
+    for step in range(steps):
+        for pg in opt.param_groups:
+            pg["lr"] = lr_at(step)
+        if pos == 0:  # a new batch of sequences
+            idx = torch.randint(0, vox16.shape[0], (batch,), generator=g)
+            vox, gtb = _augment(vox16[idx].float(), gt[idx], g)
+            state = prev = None
+        loss, state, prev = chunk_loss(model, vox[:, pos : pos + chunk], gtb[:, pos : pos + chunk], lc, state, prev,
+                                       burn_in=lc.burn_in if pos == 0 else 0)  # fmt: skip
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        state, prev = _detach(state), _detach(prev)
+        pos = pos + chunk if pos + chunk < T else 0
+        yield step, loss.item()
+
+
 def _load_init(model: torch.nn.Module, sd: dict[str, torch.Tensor], modules: tuple[str, ...], source: str | Path | None) -> None:
     """Copy init weights into ``model``: all of them (same arch and config), or only ``modules``."""
     if not modules:
@@ -262,37 +305,14 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
         _load_init(model, init_model.state_dict(), cfg.init_modules, init_checkpoint)
         init_info["modules"] = list(cfg.init_modules) or "all"
         model.train()
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-
-    def lr_at(step: int) -> float:
-        if step < cfg.warmup:
-            return cfg.lr * (step + 1) / cfg.warmup
-        p = (step - cfg.warmup) / max(1, cfg.iterations - cfg.warmup)
-        return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * p)))
-
     g = torch.Generator().manual_seed(cfg.seed)
     log: dict = {"config": asdict(cfg), "num_parameters": num_parameters(model), "data_seconds": t_data, "init": init_info, "val": [], "loss": []}
-    bar = tqdm(range(steps), desc="training", disable=not progress, file=sys.stderr)
+    bar = tqdm(total=steps, desc="training", disable=not progress, file=sys.stderr)
     running = None
-    T = tr_vox16.shape[1]
-    chunk = cfg.chunk if 0 < cfg.chunk < T else T
-    pos, state, prev = 0, None, None
-    for step in bar:
-        for pg in opt.param_groups:
-            pg["lr"] = lr_at(step)
-        if pos == 0:  # a new batch of sequences
-            idx = torch.randint(0, tr_vox16.shape[0], (cfg.batch,), generator=g)
-            vox, gt = _augment(tr_vox16[idx].float(), tr_gt_t[idx], g)
-            state = prev = None
-        loss, state, prev = chunk_loss(model, vox[:, pos : pos + chunk], gt[:, pos : pos + chunk], cfg.loss, state, prev,
-                                       burn_in=cfg.loss.burn_in if pos == 0 else 0)  # fmt: skip
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
-        state, prev = _detach(state), _detach(prev)
-        pos = pos + chunk if pos + chunk < T else 0
-        running = loss.item() if running is None else 0.95 * running + 0.05 * loss.item()
+    schedule = cosine_lr(cfg.lr, cfg.warmup, cfg.iterations)
+    for step, loss_value in optimise(model, tr_vox16, tr_gt_t, steps, schedule, cfg.batch, cfg.chunk, cfg.loss, g):
+        bar.update(1)
+        running = loss_value if running is None else 0.95 * running + 0.05 * loss_value
         if step % 10 == 0:
             log["loss"].append([step, running])
             bar.set_postfix(loss=f"{running:.4f}")
