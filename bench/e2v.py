@@ -8,8 +8,8 @@ Writes bench/results/e2v.json, bench/results/e2v_real_contact.png and prints tab
    training), clean and realistic (v2e noisy) presets.
 2. Scenes of the 3D simulator (``asyncevgs simulate``, GT event-camera frames at 100 Hz), clean and
    realistic: the ``tiny`` preset (0.4 s sweeps, seeds 500..) and the held-out set ``scenes3d``: the
-   presets room, desk, street and shelf at 160x90, 1 s sweeps, seeds 7000.. (no 3D scene is used in
-   training). The 3D sets leave out the first ``scene_skip_s`` seconds (0.2 s): every method starts from
+   presets room, desk, street and shelf at 160x90, 1 s sweeps, seeds 7000.. (the shipped weights train
+   on the random ``clutter`` preset only; none of these presets). The 3D sets leave out the first ``scene_skip_s`` seconds (0.2 s): every method starts from
    a flat image (the initial image is not observable from events) and the filters need ~0.1-0.2 s to
    forget it; the scores after only ``skip`` frames are kept in the JSON as well (``at_skip``).
    Metric (both): GT linear -> display (gamma 1/2.2), per-frame least-squares affine fit of the
@@ -17,6 +17,8 @@ Writes bench/results/e2v.json, bench/results/e2v_real_contact.png and prints tab
    yet) for every method alike. hpf uses the true mean contrast threshold and its best cutoff of a sweep
    *on the test data itself* (the most generous tuning); raw integration is the cutoff-0 filter.
    Structure agreement: SSIM between SPEC's structure maps S(.) of the fitted output and of the GT.
+   Oracle (3D sets, not a method): the hpf run on the true log intensity at the GT frames, no events;
+   what a perfect high-pass filter could score on the same frames.
 3. Real recordings (``../shared/data/real-events``): frames from learned and hpf, sanity checks and a
    contact sheet.
 4. Speed: reconstructed frames/s at 320x180 and 1280x720 (0.35 W H events per window) on this CPU.
@@ -67,6 +69,28 @@ class Args:
     sections: str = "synth,scenes,scenes3d,real,speed"  # which parts to run
     name: str = "e2v"  # results file: bench/results/NAME.json
     regenerate: bool = False  # re-simulate the held-out 3D scenes even when cached
+
+
+def exact_log_hpf(gt_linear: np.ndarray, times_us: np.ndarray, cutoff_hz: float) -> np.ndarray:
+    """Oracle, not a method: the high-pass filter run on the *true* log intensity at the GT frames
+    (no events, no quantisation, no noise), starting from zero like every method. [K, H, W] float32."""
+    L = np.log(np.clip(gt_linear.astype(np.float64), 1e-3, None))
+    t = np.asarray(times_us, np.float64) * 1e-6
+    out = np.zeros_like(L)
+    for k in range(1, len(L)):
+        out[k] = out[k - 1] * np.exp(-2 * np.pi * cutoff_hz * (t[k] - t[k - 1])) + (L[k] - L[k - 1])
+    return out.astype(np.float32)
+
+
+ORACLE_CUTOFFS_HZ = (0.3, 1.0, 3.0)
+
+
+def oracle_scores(streams: list[dict], skip: int) -> dict:
+    """Mean SSIM / MSE of the exact-log hpf oracle per cutoff, and the best one (3D sets: GT at 100 Hz)."""
+    rows = {str(c): [score(exact_log_hpf(s["gt"], s["times"], c), s["gt"], skip) for s in streams] for c in ORACLE_CUTOFFS_HZ}
+    sweep = {c: {"ssim": float(np.mean([r["ssim"] for r in v])), "mse": float(np.mean([r["mse"] for r in v]))} for c, v in rows.items()}
+    best = max(sweep, key=lambda c: sweep[c]["ssim"])
+    return {"sweep": sweep, "best_cutoff_hz": float(best), "best": sweep[best]}
 
 
 def structure_map(y: torch.Tensor, sigma: float = 2.0, c: float = 0.01) -> torch.Tensor:
@@ -148,21 +172,11 @@ def synth_streams(noise: str, n: int, seed: int) -> list[dict]:
 
 def _load_scene(root: Path) -> dict:
     """A simulated scene folder -> stream dict (GT event-camera frames, events, threshold)."""
-    from PIL import Image
+    from asyncevgs.e2v.data3d import load_scene_stream
 
-    from asyncevgs.events import open_events
-
-    meta = json.loads((root / "scene.json").read_text())
-    cams = json.loads((root / "gt" / "cameras.json").read_text())
-    frames = cams["frames"] if isinstance(cams, dict) else cams
-    ev_frames = sorted((f for f in frames if f["camera"] == "event"), key=lambda f: f["t_us"])
-    gt = np.stack([np.array(Image.open(root / f["file"])).astype(np.float32) / 65535.0 for f in ev_frames])
-    with open_events(root / meta["event_camera"]["file"]) as r:
-        events = r.load()
-    W, H = meta["event_camera"]["width"], meta["event_camera"]["height"]
-    C = meta["event_camera"].get("contrast_threshold") or 0.2
-    return {"events": events, "width": W, "height": H, "times": np.array([f["t_us"] for f in ev_frames]), "gt": gt, "C": float(C),
-            "n_per": int(round(0.35 * W * H)), "name": root.name}  # fmt: skip
+    s = load_scene_stream(root)
+    return {"events": s.events, "width": s.width, "height": s.height, "times": s.times_us, "gt": s.gt, "C": s.threshold,
+            "n_per": int(round(0.35 * s.width * s.height)), "name": s.name}  # fmt: skip
 
 
 def scene_streams(noise: str, n: int, seed: int, work: Path) -> list[dict]:
@@ -274,6 +288,7 @@ def main(args: Args) -> int:
             skip3d = int(round(args.scene_skip_s * 100.0))  # GT frames are at 100 Hz
             report[f"scenes3d_{noise}"] = evaluate_streams(streams, model, skip3d, extra_skips=(args.skip,))
             report[f"scenes3d_{noise}"]["simulator"] = info
+            report[f"scenes3d_{noise}"]["oracle_exact_log_hpf"] = oracle_scores(streams, skip3d)
             del streams
             print(f"[{time.time() - t0:.0f} s] held-out 3D scenes, {noise}: done", file=sys.stderr, flush=True)
     if "real" in sections:
@@ -296,6 +311,8 @@ def main(args: Args) -> int:
     for key in ("scenes3d_clean", "scenes3d_realistic"):
         if key in report:
             r = report[key]
+            o = r["oracle_exact_log_hpf"]
+            print(f"\n{key} oracle (not a method): hpf on the true log intensity, no events: SSIM {o['best']['ssim']:.4f} at {o['best_cutoff_hz']:g} Hz")
             print(f"\n{key} per scene (SSIM learned / tuned hpf at {r['hpf_best_cutoff_hz']:g} Hz):")
             for name, a, b in zip(r["streams"], r["learned_per_stream_ssim"], r["hpf_tuned_per_stream_ssim"]):
                 print(f"  {name:<28} {a:.4f} / {b:.4f}")

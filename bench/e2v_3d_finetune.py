@@ -1,7 +1,10 @@
 """Experiment (issue 4): is the training data the gap? Fine-tune an E2V network on 3D-simulator scenes of
 some presets and score it on the *other* presets (held out by preset, not only by seed).
 
-    .venv/bin/python bench/e2v_3d_finetune.py [--init PATH] [--steps 200] [--train-presets room,desk]
+    .venv/bin/python bench/e2v_3d_finetune.py [--init PATH] [--steps 200] [--train-presets room,desk] [--skip off|trunk|voxel]
+
+(Round 3b's experiment. The shipped recipe trains on the random ``clutter`` preset instead, inside the
+package: ``asyncevgs e2v train --preset firenet-3d-cpu``, ``asyncevgs/e2v/data3d.py``.)
 
 1. Simulates training scenes (``asyncevgs.synth.simulate``: presets ``train_presets`` x seeds 8000.. x
    clean / realistic, 96x54, 1 s, GT event-camera frames at ``gt_hz``), cached under
@@ -21,6 +24,7 @@ import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -33,13 +37,16 @@ sys.path.insert(0, str(REPO / "bench"))
 import e2v as B  # noqa: E402
 
 from asyncevgs.e2v.checkpoint import SHIPPED_WEIGHTS, load_checkpoint, save_checkpoint  # noqa: E402
-from asyncevgs.e2v.inputs import model_input_for  # noqa: E402
 from asyncevgs.e2v.train import LossConfig, cosine_lr, optimise  # noqa: E402
 
 
 @dataclass
 class Args:
-    init: Path = SHIPPED_WEIGHTS  # weights to start from (their architecture is kept)
+    init: Path = SHIPPED_WEIGHTS  # weights to start from (their architecture is kept unless ``skip`` says otherwise)
+    # "off": the init's architecture; "trunk" / "voxel": the residual FireNet (hpf_skip) on the init's
+    # config, trunk from the init, starting as the filter bank; "voxel" keeps the trunk on the voxel grid
+    skip: Literal["off", "trunk", "voxel"] = "off"
+    w_correction: float = 0.0  # L1 on the residual model's correction
     train_presets: str = "room,desk"  # 3D presets used for training; the others are the test set
     seeds: int = 3  # training scenes per preset and noise preset (seeds 8000..)
     gt_hz: float = 1000.0  # GT frame rate of the training scenes (one window per GT interval)
@@ -74,23 +81,35 @@ def simulate_training_scenes(a: Args) -> list[Path]:
 
 def scene_sequences(root: Path, model: torch.nn.Module, seq_windows: int) -> tuple[np.ndarray, np.ndarray]:
     """Windows between GT frames -> (inputs float16 [S, T, C, H, W], GT linear float32 [S, T, H, W])."""
-    s = B._load_scene(root)
-    ev, W, H, times = s["events"], s["width"], s["height"], s["times"]
-    mk = model_input_for(model, W, H, int(ev.t[0]))
-    cuts = np.searchsorted(ev.t, times, side="right")
-    x = np.zeros((len(times), mk.channels, H, W), np.float16)
-    start = 0
-    for k, end in enumerate(cuts):
-        x[k] = mk.array(ev[start : int(end)], int(times[k]))
-        start = int(end)
-    n = len(times) // seq_windows
-    return x[: n * seq_windows].reshape(n, seq_windows, *x.shape[1:]), s["gt"][: n * seq_windows].reshape(n, seq_windows, H, W)
+    from asyncevgs.e2v.data3d import load_scene_stream, stream_sequences
+
+    return stream_sequences(load_scene_stream(root), model.num_bins, tuple(model.cfg.hpf_inputs), seq_windows)
+
+
+def initial_model(a: Args) -> torch.nn.Module:
+    """The model to fine-tune: the init itself, or the residual FireNet with the init's trunk."""
+    init = load_checkpoint(a.init)
+    if a.skip == "off":
+        return init
+    if a.skip not in ("trunk", "voxel"):
+        raise ValueError(f"skip must be off | trunk | voxel, got {a.skip!r}")
+    from asyncevgs.e2v.models import FireNet, FireNetConfig
+
+    if not isinstance(init, FireNet) or not init.cfg.hpf_inputs:
+        raise ValueError(f"{a.init}: skip needs FireNet weights with hpf inputs")
+    model = FireNet(replace(init.cfg, hpf_skip=True, trunk_hpf=a.skip == "trunk"))
+    own = model.state_dict()
+    # the trunk (and, on the voxel grid only, the head's voxel-grid input channels) from the init
+    take = {k: v[:, : own[k].shape[1]] if k == "head.conv2d.weight" else v for k, v in init.state_dict().items()
+            if k.split(".")[0] in ("head", "G1", "R1", "G2", "R2")}  # fmt: skip
+    model.load_state_dict(take, strict=False)
+    return model
 
 
 def main(a: Args) -> int:
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
-    model = load_checkpoint(a.init)
+    model = initial_model(a)
     roots = simulate_training_scenes(a)
     parts = [scene_sequences(r, model, a.seq_windows) for r in roots]
     vox = torch.from_numpy(np.concatenate([p[0] for p in parts]))
@@ -100,7 +119,7 @@ def main(a: Args) -> int:
     g = torch.Generator().manual_seed(a.seed)
     t0 = time.time()
     losses = []
-    for step, loss in optimise(model, vox, gt, a.steps, cosine_lr(a.lr, 0, a.steps), a.batch, a.chunk, LossConfig(burn_in=2), g):
+    for step, loss in optimise(model, vox, gt, a.steps, cosine_lr(a.lr, 0, a.steps), a.batch, a.chunk, LossConfig(burn_in=2, w_correction=a.w_correction), g):
         losses.append(loss)
         if (step + 1) % 20 == 0:
             print(f"step {step + 1}: loss {np.mean(losses[-20:]):.4f} ({time.time() - t0:.0f} s)", file=sys.stderr, flush=True)
@@ -110,11 +129,14 @@ def main(a: Args) -> int:
     test_presets = [p for p in B.PRESETS_3D if p not in a.train_presets.split(",")]
     report: dict = {"args": {k: str(v) for k, v in vars(a).items()}, "train_seconds": train_s, "pool": list(vox.shape), "test_presets": test_presets}
     init_model = load_checkpoint(a.init)
+    start_model = initial_model(a).eval() if a.skip != "off" else None  # the residual model before training: the gated filter bank
     for noise in ("clean", "realistic"):
         streams = [B._load_scene(B.RESULTS / "e2v_scenes3d" / f"{p}_{noise}_{sd}") for p in test_presets for sd in (7000, 7001, 7002)
                    if (B.RESULTS / "e2v_scenes3d" / f"{p}_{noise}_{sd}" / "gt" / "cameras.json").exists()]  # fmt: skip
         r = B.evaluate_streams(streams, model, 20)
         r0 = B.evaluate_streams(streams, init_model, 20)
+        if start_model is not None:
+            report.setdefault("start", {})[noise] = B.evaluate_streams(streams, start_model, 20)["learned"]
         report[noise] = {"finetuned": r["learned"], "init": r0["learned"], "hpf_tuned": r["hpf_tuned"], "hpf_cutoff_hz": r["hpf_best_cutoff_hz"],
                          "raw": r["raw_integration"], "streams": r["streams"], "finetuned_per_stream": r["learned_per_stream_ssim"],
                          "init_per_stream": r0["learned_per_stream_ssim"], "hpf_per_stream": r["hpf_tuned_per_stream_ssim"]}  # fmt: skip

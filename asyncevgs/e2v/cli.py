@@ -52,12 +52,13 @@ class Train:
     """Train an E2V network on simulated sequences; writes model.pt + train_log.json into --out."""
 
     out: Path  # output folder
-    preset: Literal["firenet-cpu", "firenet-hpf-cpu", "firenet-hpf-long-cpu", "firenet-skip-cpu", "smoke", "smoke-hpf", "smoke-skip"] = "firenet-cpu"  # recipe (see asyncevgs/e2v/weights/MODEL_CARD.md)
+    preset: Literal["firenet-cpu", "firenet-hpf-cpu", "firenet-hpf-long-cpu", "firenet-skip-cpu", "firenet-3d-cpu", "firenet-3d-skip-cpu", "smoke", "smoke-hpf", "smoke-skip", "smoke-3d"] = "firenet-3d-cpu"  # recipe; the default is the shipped weights' (see asyncevgs/e2v/weights/MODEL_CARD.md)
     iterations: int | None = None  # override the preset's optimiser steps (changes the schedule)
     stop_after: int | None = None  # stop after this many steps of the schedule (same weights as the full run there)
     seed: int = 0  # data, initialisation and batch order
     threads: int = 1  # torch CPU threads and data-simulation processes
     init_checkpoint: Path | None = None  # for presets with a first stage: start from this result of it instead of training it
+    scene_cache: Path | None = None  # presets on 3D-simulator scenes: keep the simulated scenes here and reuse them (one folder per scene and simulation setting)
 
     def run(self) -> int:
         from asyncevgs.e2v.train import PRESETS, train
@@ -67,7 +68,7 @@ class Train:
             if self.iterations <= 0:
                 raise InputError(f"--iterations must be positive, got {self.iterations}")
             cfg = dataclasses.replace(cfg, iterations=self.iterations)
-        log = train(cfg, self.out, stop_after=self.stop_after, init_checkpoint=self.init_checkpoint)
+        log = train(cfg, self.out, stop_after=self.stop_after, init_checkpoint=self.init_checkpoint, scene_cache=self.scene_cache)
         v = log["val"][-1]
         print(f"trained {cfg.arch} ({log['num_parameters']} parameters) in {log['train_seconds']:.0f} s; held-out SSIM {v['ssim']:.4f}; wrote {self.out / 'model.pt'}", file=sys.stdout)
         return 0

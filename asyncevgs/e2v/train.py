@@ -3,7 +3,8 @@
 Recipe (presets ``firenet-cpu``: plain FireNet; ``firenet-hpf-cpu``: FireNet with two high-pass-filter
 input channels; ``firenet-hpf-long-cpu``: ``firenet-hpf-cpu`` followed by a second stage on a larger
 pool with long hpf histories; ``firenet-skip-cpu``: the residual FireNet (``hpf_skip``) on long
-sequences trained in chunks, see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
+sequences trained in chunks; ``firenet-3d-cpu``: ``firenet-hpf-cpu`` fine-tuned on 3D-simulator scenes,
+``data3d.py``; see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
 sequences of 16 count-windows each (``data.py``: still pictures and procedural textures, random smooth
 affine motion, C ~ N(0.18, 0.03), half clean / half v2e-noisy), random flips and 90-degree turns,
 FireNet (38k parameters, sigmoid output), Adam with cosine decay, back-propagation through the whole
@@ -33,6 +34,7 @@ import torch
 
 from asyncevgs.e2v.checkpoint import save_checkpoint
 from asyncevgs.e2v.data import SequenceConfig, make_dataset
+from asyncevgs.e2v.data3d import SceneSetConfig, make_scene_dataset
 from asyncevgs.e2v.metrics import affine_fit, frame_scores, ssim, to_display
 from asyncevgs.e2v.models import E2VIDConfig, E2VIDRecurrent, FireNet, FireNetConfig, num_parameters
 from asyncevgs.errors import InputError
@@ -62,7 +64,12 @@ class TrainConfig:
     trunk_hpf: bool = True  # FireNet with hpf_skip: the layers below the output see the hpf states too
     train_sequences: int = 320  # simulated training pool size
     val_sequences: int = 24  # held-out sequences (held-out pictures / texture seeds)
-    data: SequenceConfig = field(default_factory=SequenceConfig)  # how sequences are simulated
+    data: SequenceConfig = field(default_factory=SequenceConfig)  # how sequences are simulated (and the model inputs: num_bins, hpf_inputs)
+    # 3D-simulator scenes (data3d.py) instead of the planar generator: the pool is train_scenes scenes
+    # (seeds seed * 100000..), validation val_scenes others (seeds VAL_SCENE_SEED..); None: planar data
+    scenes: SceneSetConfig | None = None
+    train_scenes: int = 0  # with scenes: training scenes (each ~ duration_s * gt_hz / seq_windows sequences)
+    val_scenes: int = 0  # with scenes: held-out validation scenes
     iterations: int = 900  # optimiser steps
     batch: int = 8  # sequences per step
     # > 0: truncated back-propagation through time: each step runs the next `chunk` windows of the
@@ -80,6 +87,7 @@ class TrainConfig:
 
 
 _TRUNK = ("head", "G1", "R1", "G2", "R2")  # FireNet layers below the output
+VAL_SCENE_SEED = 900_000  # first seed of the 3D validation scenes (training scenes use seed * 100000 + i, seed < 9)
 
 PRESETS: dict[str, TrainConfig] = {
     "firenet-cpu": TrainConfig(),  # plain FireNet (voxel grid only), ~35 min on one CPU core
@@ -100,6 +108,20 @@ PRESETS: dict[str, TrainConfig] = {
         data=SequenceConfig(hpf_inputs=(1.0, 10.0), num_windows=128, events_per_pixel=(0.1, 0.6), shake_px=(4.0, 20.0), preroll_fraction=0.75,
                             preroll_start="random"),
     ),
+    # round 4 (issue 4, the shipped weights): firenet-hpf-cpu's weights fine-tuned on 3D-simulator
+    # scenes of the random clutter preset (none of the benchmark presets): 48 scenes of 1 s at 96x54,
+    # half clean, one window per 1 ms GT interval, 256-window sequences (the filters carry the scene's
+    # history before them) trained in pieces of 16 windows
+    "firenet-3d-cpu": TrainConfig(
+        data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256), train_scenes=48, val_scenes=4, iterations=800, batch=4,
+        chunk=16, lr=5e-4, warmup=0, val_every=200, init="firenet-hpf-cpu",
+    ),
+    # the same for the residual FireNet (hpf_skip) on firenet-hpf-cpu's trunk (round 4, not shipped:
+    # better on clean 3D scenes, worse on noisy ones and on the planar generator; MODEL_CARD.md)
+    "firenet-3d-skip-cpu": TrainConfig(
+        hpf_skip=True, data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256), train_scenes=48, val_scenes=4,
+        iterations=800, batch=4, chunk=16, lr=5e-4, warmup=0, val_every=200, init="firenet-hpf-cpu", init_modules=_TRUNK,
+    ),
     "smoke": TrainConfig(
         train_sequences=4, val_sequences=2, data=SequenceConfig(width=32, height=32, num_windows=5), iterations=3, batch=2, val_every=2, warmup=1,
         loss=LossConfig(burn_in=1),
@@ -112,6 +134,10 @@ PRESETS: dict[str, TrainConfig] = {
         hpf_skip=True, train_sequences=4, val_sequences=2, batch=2, val_every=2, warmup=1, iterations=3, chunk=3, loss=LossConfig(burn_in=1),
         data=SequenceConfig(width=32, height=32, num_windows=6, hpf_inputs=(1.0, 10.0), shake_px=(2.0, 5.0)),
         init="smoke-hpf", init_modules=_TRUNK,
+    ),
+    "smoke-3d": TrainConfig(
+        data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(width=24, height=16, duration_s=0.05, gt_hz=200.0, seq_windows=4, texture_size=32),
+        train_scenes=2, val_scenes=1, iterations=2, batch=2, chunk=2, warmup=1, val_every=2, loss=LossConfig(burn_in=1),
     ),
 }
 
@@ -254,17 +280,24 @@ def _load_init(model: torch.nn.Module, sd: dict[str, torch.Tensor], modules: tup
     model.load_state_dict(take, strict=False)
 
 
-def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_after: int | None = None, init_checkpoint: str | Path | None = None) -> dict:
+def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_after: int | None = None, init_checkpoint: str | Path | None = None,
+          scene_cache: str | Path | None = None) -> dict:  # fmt: skip
     """Simulate the data, train, write ``model.pt`` and ``train_log.json`` into ``out_dir``; return the log.
 
     ``stop_after`` ends the run after that many steps of the ``cfg.iterations``-step schedule (same
     weights as the full run's at that step: the learning-rate schedule is unchanged). A config with
     ``init`` first trains that preset (same seed and threads) into ``out_dir/init`` and starts from its
-    weights; ``init_checkpoint`` skips that stage and starts from a file holding its result instead."""
+    weights; ``init_checkpoint`` skips that stage and starts from a file holding its result instead.
+    ``scene_cache`` keeps the simulated 3D scenes of a ``scenes`` config there and reuses them (one folder
+    per scene config)."""
     if cfg.loss.w_correction > 0 and not cfg.hpf_skip:
         raise InputError("loss.w_correction penalises the hpf_skip correction: set hpf_skip or w_correction = 0")
     if cfg.chunk < 0:
         raise InputError(f"chunk must be >= 0 windows, got {cfg.chunk}")
+    if scene_cache is not None and cfg.scenes is None:
+        raise InputError("scene_cache (--scene-cache) is for configs on 3D-simulator scenes; this one uses the planar generator")
+    if cfg.scenes is not None and not (cfg.train_scenes > 0 and cfg.val_scenes > 0 and 0 <= cfg.seed < 9):
+        raise InputError(f"3D-scene training needs train_scenes and val_scenes > 0 and a seed in 0..8, got {cfg.train_scenes}, {cfg.val_scenes}, {cfg.seed}")
     if stop_after is not None and not 0 < stop_after <= cfg.iterations:
         raise InputError(f"stop_after must be in 1..{cfg.iterations}, got {stop_after}")
     init_info: dict | None = None
@@ -294,9 +327,14 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     torch.manual_seed(cfg.seed)
     t_start = time.time()
     cpu_start = time.process_time()  # wall time includes SIGSTOP pauses by other jobs; CPU time does not
-    tr_vox, tr_gt = make_dataset(range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.train_sequences), cfg.data, "train", progress, workers=cfg.threads)
-    va_vox, va_gt = make_dataset(range(cfg.val_sequences), cfg.data, "heldout", progress, workers=cfg.threads)
-    tr_vox16 = torch.from_numpy(tr_vox.astype(np.float16))  # halves the pool's memory
+    if cfg.scenes is None:
+        tr_vox, tr_gt = make_dataset(range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.train_sequences), cfg.data, "train", progress, workers=cfg.threads)
+        va_vox, va_gt = make_dataset(range(cfg.val_sequences), cfg.data, "heldout", progress, workers=cfg.threads)
+    else:
+        inputs = dict(num_bins=cfg.data.num_bins, hpf_inputs=cfg.data.hpf_inputs, progress=progress, workers=cfg.threads, cache_dir=scene_cache)
+        tr_vox, tr_gt = make_scene_dataset(range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.train_scenes), cfg.scenes, **inputs)  # type: ignore[arg-type]
+        va_vox, va_gt = make_scene_dataset(range(VAL_SCENE_SEED, VAL_SCENE_SEED + cfg.val_scenes), cfg.scenes, **inputs)  # type: ignore[arg-type]
+    tr_vox16 = torch.from_numpy(tr_vox.astype(np.float16, copy=False))  # halves the pool's memory
     tr_gt_t = torch.from_numpy(tr_gt)
     del tr_vox
     t_data = time.time() - t_start
@@ -307,6 +345,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
         model.train()
     g = torch.Generator().manual_seed(cfg.seed)
     log: dict = {"config": asdict(cfg), "num_parameters": num_parameters(model), "data_seconds": t_data, "init": init_info, "val": [], "loss": []}
+    if init_info is not None:  # where the run starts from, on the same validation set
+        log["val_start"] = evaluate(model, va_vox, va_gt, cfg.loss.burn_in)
+        print(f"[e2v train] start (init weights): held-out SSIM {log['val_start']['ssim']:.4f} MSE {log['val_start']['mse']:.5f}", file=sys.stderr, flush=True)
     bar = tqdm(total=steps, desc="training", disable=not progress, file=sys.stderr)
     running = None
     schedule = cosine_lr(cfg.lr, cfg.warmup, cfg.iterations)

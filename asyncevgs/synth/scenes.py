@@ -139,12 +139,78 @@ def _tiny(rng: np.random.Generator) -> ScenePreset:
                        (-0.2, 0.0, 0.0), (0.2, 0.0, 0.05), (0.0, 0.0, 2.6))  # fmt: skip
 
 
+# textures of the clutter preset: every texture except the two pictures that the planar E2V generator
+# holds out for evaluation (chelsea, gravel), so scenes with those stay unseen by a model trained on it
+CLUTTER_TEXTURES = ("astronaut", "coffee", "rocket", "hubble", "ihc", "colorwheel", "brick", "grass", "page",
+                    "noise", "checker", "stripes", "text", "wood", "bricks")  # fmt: skip
+
+
+def _clutter(rng: np.random.Generator) -> ScenePreset:
+    """A random room of random size with random boxes, balls, posters and thin posts, random light and sweep.
+
+    Training data (the E2V network learns on it, see ``asyncevgs/e2v/weights/MODEL_CARD.md``), not a
+    benchmark scene: its layout changes completely with the seed, unlike the other presets' jitter."""
+    g, T = Geometry(), _Tex()
+
+    def tex() -> int:
+        return T(str(rng.choice(CLUTTER_TEXTURES)))
+
+    def tint() -> tuple[float, float, float]:
+        return tuple(float(v) for v in rng.uniform(0.45, 1.0, 3))
+
+    def reps(lo: float, hi: float) -> float:
+        return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+
+    depth = reps(2.2, 10.0)  # back wall distance, metres
+    floor = float(rng.uniform(0.6, 1.8))  # floor below the camera (y down)
+    half = depth * float(rng.uniform(0.45, 0.9))  # half width of the room
+    top = floor - depth * float(rng.uniform(0.5, 0.9))  # top edge of the walls
+    g.add_quad((-half, floor, 0.0), (2 * half, 0, 0), (0, 0, depth), tex(), reps(1, 8), reps(1, 8), tint())  # floor
+    g.add_quad((-half, top, depth), (2 * half, 0, 0), (0, floor - top, 0), tex(), reps(1, 6), reps(1, 4), tint())  # back wall
+    for side in (-1.0, 1.0):
+        if rng.uniform() < 0.5:
+            g.add_quad((side * half, top, 0.0), (0, 0, depth), (0, floor - top, 0), tex(), reps(1, 6), reps(1, 4), tint())
+    for _ in range(int(rng.integers(0, 4))):  # posters on the back wall
+        w = depth * float(rng.uniform(0.1, 0.35))
+        h = w * float(rng.uniform(0.5, 1.4))
+        x, y = float(rng.uniform(-half, half - w)), float(rng.uniform(top, floor - h))
+        g.add_quad((x, y, depth - 0.01), (w, 0, 0), (0, h, 0), tex())
+    n_obj = int(rng.integers(2, 10))
+    for _ in range(n_obj):  # objects between 30 % and 95 % of the way to the back wall, on the floor or floating
+        z = depth * float(rng.uniform(0.3, 0.95))
+        size = z * float(rng.uniform(0.04, 0.25))
+        x = float(rng.uniform(-0.5, 0.5)) * z
+        y_bottom = floor if rng.uniform() < 0.6 else floor - float(rng.uniform(0.2, 1.0)) * (floor - top)
+        if rng.uniform() < 0.3:
+            g.add_sphere((x, y_bottom - size, z), size, tex(), reps(1, 4), reps(1, 2), tint())
+        else:
+            sx, sy, sz = (size * float(rng.uniform(0.3, 1.5)) for _ in range(3))
+            g.add_box((x - sx, y_bottom - 2 * sy, z - sz), (x + sx, y_bottom, z + sz), tex(), reps(0.5, 8) / size, tint())
+    if rng.uniform() < 0.5:  # a thin post near the camera: occlusions and fine lines
+        z = depth * float(rng.uniform(0.15, 0.4))
+        x = float(rng.uniform(-0.3, 0.3)) * z
+        w = z * float(rng.uniform(0.01, 0.04))
+        g.add_box((x - w, top, z - w), (x + w, floor, z + w), tex(), 4.0 / w, tint())
+    light = Lighting(direction=(float(rng.uniform(-0.7, 0.7)), -float(rng.uniform(0.4, 1.0)), -float(rng.uniform(0.1, 0.8))),
+                     ambient=float(rng.uniform(0.2, 0.5)), diffuse=float(rng.uniform(0.4, 0.8)),
+                     background=tuple(float(v) for v in rng.uniform(0.3, 0.9, 3)))  # fmt: skip
+    sweep = depth * float(rng.uniform(0.04, 0.15))  # half the sideways travel of the sweep
+    y0 = -float(rng.uniform(-0.1, 0.3)) * floor
+    start = (-sweep, y0, 0.0)
+    end = (sweep, y0 + float(rng.uniform(-0.1, 0.1)) * sweep, float(rng.uniform(0.0, 0.15)) * depth)
+    if rng.uniform() < 0.5:
+        start, end = end, start
+    target = (float(rng.uniform(-0.1, 0.1)) * depth, 0.5 * (y0 + 0.5 * (floor + top)), depth * float(rng.uniform(0.5, 0.8)))
+    return ScenePreset("clutter", "random room with random objects (E2V training data)", g, T.names, light, start, end, target)
+
+
 PRESETS: dict[str, Callable[[np.random.Generator], ScenePreset]] = {
     "room": _room,
     "desk": _desk,
     "street": _street,
     "shelf": _shelf,
     "tiny": _tiny,
+    "clutter": _clutter,
 }
 
 

@@ -121,3 +121,11 @@ def test_chunk_of_the_whole_length_is_plain_training(tmp_path: Path) -> None:
     assert plain["val"][-1]["ssim"] == whole["val"][-1]["ssim"]
     pieces = train(dataclasses.replace(cfg, chunk=2), tmp_path / "c", progress=False)
     assert pieces["val"][-1]["ssim"] != plain["val"][-1]["ssim"]
+
+
+def test_cli_offers_every_preset():
+    import typing
+
+    from asyncevgs.e2v.cli import Train
+
+    assert set(typing.get_args(typing.get_type_hints(Train)["preset"])) == set(PRESETS)

@@ -1,0 +1,180 @@
+"""E2V training sequences from the 3D simulator (``asyncevgs.synth``): rendered rooms with parallax,
+occlusion and the event rates of a handheld sweep, which the planar generator (``data.py``) lacks.
+
+Each scene (``SceneSetConfig.preset`` x seed, clean or v2e-noisy events, contrast threshold
+C ~ N(threshold_mean, threshold_std) per scene) is simulated at a small size with GT event-camera
+frames at ``gt_hz``. Every GT interval is one window (the events with t_{k-1} < t <= t_k, t in
+microseconds of the event clock); the model input runs over the whole scene, so the hpf input states
+carry its history, and the windows are cut into sequences of ``seq_windows`` (the network starts
+every sequence from a zero state).
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from asyncevgs.e2v.data import NoisePreset
+from asyncevgs.e2v.inputs import ModelInput
+from asyncevgs.errors import InputError
+from asyncevgs.events.base import Events
+
+
+@dataclass
+class SceneSetConfig:
+    """A family of 3D-simulator training scenes and how they become sequences."""
+
+    preset: str = "clutter"  # scene preset (asyncevgs.synth.scenes.PRESETS); clutter changes its layout with the seed
+    width: int = 96  # event sensor width, pixels
+    height: int = 54  # event sensor height, pixels
+    duration_s: float = 1.0  # sweep length per scene
+    gt_hz: float = 1000.0  # GT frames per second = windows per second (clutter at 96x54: 0.07-1.2 events per pixel, median 0.31)
+    seq_windows: int = 128  # windows per sequence; the scene's remainder is dropped
+    threshold_mean: float = 0.18  # C ~ N(mean, std) per scene (clipped to [0.08, 0.4]), log units
+    threshold_std: float = 0.03
+    noise: NoisePreset = "mixed"  # clean | realistic | mixed (by seed parity: even clean, odd realistic)
+    texture_size: int = 256  # texture resolution of the renderer (power of two)
+
+
+@dataclass
+class SceneStream:
+    """A simulated scene loaded for E2V: its event stream and the GT event-camera frames."""
+
+    events: Events  # the whole stream, sorted by time
+    width: int
+    height: int
+    times_us: np.ndarray  # int64 [T] GT frame times (event clock)
+    gt: np.ndarray  # float32 [T, H, W] GT linear intensity in [0, 1]
+    threshold: float  # mean contrast threshold of the simulation, log units
+    name: str  # the scene folder's name
+
+
+def scene_noise(seed: int, cfg: SceneSetConfig) -> str:
+    """Noise preset of scene ``seed``."""
+    if cfg.noise == "mixed":
+        return "clean" if seed % 2 == 0 else "realistic"
+    if cfg.noise in ("clean", "realistic"):
+        return cfg.noise
+    raise InputError(f"unknown noise preset {cfg.noise!r} (clean | realistic | mixed)")
+
+
+def scene_threshold(seed: int, cfg: SceneSetConfig) -> float:
+    """Contrast threshold of scene ``seed``: N(mean, std), clipped to [0.08, 0.4]."""
+    rng = np.random.default_rng([seed, 77])
+    return float(np.clip(rng.normal(cfg.threshold_mean, cfg.threshold_std), 0.08, 0.4))
+
+
+def simulate_scene(seed: int, cfg: SceneSetConfig, root: str | Path, threads: int = 0) -> Path:
+    """Simulate scene ``seed`` into the folder ``root`` (overwritten) on ``threads`` render threads (0: all
+    cores; the result does not depend on it); returns ``root``."""
+    from asyncevgs.synth.simulate import SimConfig, simulate
+
+    base = SimConfig()
+    sim = replace(base, preset=cfg.preset, seed=int(seed), noise=scene_noise(seed, cfg), duration_s=cfg.duration_s,  # type: ignore[arg-type]
+                  gt_event_rate_hz=cfg.gt_hz, contrast_threshold=scene_threshold(seed, cfg), n_test=1, texture_size=cfg.texture_size,
+                  rgb=replace(base.rgb, width=cfg.width, height=cfg.height), event=replace(base.event, width=cfg.width, height=cfg.height),
+                  threads=threads)  # fmt: skip
+    simulate(sim, root, overwrite=True, progress=False)
+    return Path(root)
+
+
+def load_scene_stream(root: str | Path) -> SceneStream:
+    """A simulated scene folder (``asyncevgs simulate``) -> :class:`SceneStream`."""
+    from PIL import Image
+
+    from asyncevgs.events import open_events
+
+    root = Path(root)
+    try:
+        meta = json.loads((root / "scene.json").read_text())
+        cams = json.loads((root / "gt" / "cameras.json").read_text())
+    except (OSError, ValueError) as e:
+        raise InputError(f"not a simulated scene folder with GT frames ({e})", root) from e
+    frames = cams["frames"] if isinstance(cams, dict) else cams
+    ev_frames = sorted((f for f in frames if f["camera"] == "event"), key=lambda f: f["t_us"])
+    if not ev_frames:
+        raise InputError("gt/cameras.json has no event-camera GT frames", root)
+    gt = np.stack([np.asarray(Image.open(root / f["file"])).astype(np.float32) / 65535.0 for f in ev_frames])
+    with open_events(root / meta["event_camera"]["file"]) as r:
+        events = r.load()
+    W, H = int(meta["event_camera"]["width"]), int(meta["event_camera"]["height"])
+    C = float(meta["event_camera"].get("contrast_threshold") or 0.2)
+    times = np.array([f["t_us"] for f in ev_frames], np.int64)
+    return SceneStream(events, W, H, times, gt, C, root.name)
+
+
+def stream_sequences(s: SceneStream, num_bins: int, hpf_inputs: tuple[float, ...], seq_windows: int) -> tuple[np.ndarray, np.ndarray]:
+    """One window per GT interval -> (inputs float16 [S, T, C, H, W], GT linear float32 [S, T, H, W]), T = ``seq_windows``."""
+    if seq_windows < 1:
+        raise InputError(f"seq_windows must be >= 1, got {seq_windows}")
+    ev = s.events
+    mk = ModelInput(num_bins, hpf_inputs, s.width, s.height, int(ev.t[0]) if len(ev) else 0)
+    cuts = np.searchsorted(ev.t, s.times_us, side="right")
+    x = np.zeros((len(s.times_us), mk.channels, s.height, s.width), np.float16)
+    start = 0
+    for k, end in enumerate(cuts):
+        x[k] = mk.array(ev[start : int(end)], int(s.times_us[k]))
+        start = int(end)
+    n = len(s.times_us) // seq_windows
+    if n == 0:
+        raise InputError(f"scene {s.name} has {len(s.times_us)} GT frames, fewer than seq_windows = {seq_windows}")
+    return x[: n * seq_windows].reshape(n, seq_windows, *x.shape[1:]), s.gt[: n * seq_windows].reshape(n, seq_windows, s.height, s.width)
+
+
+def scene_key(seed: int, cfg: SceneSetConfig) -> str:
+    """Cache folder name of scene ``seed``: preset, seed, noise and a digest of the simulation settings."""
+    import hashlib
+
+    sim = {k: v for k, v in asdict(cfg).items() if k not in ("seq_windows", "noise")}
+    digest = hashlib.sha256(json.dumps(sim, sort_keys=True).encode()).hexdigest()[:8]
+    return f"{cfg.preset}_{seed}_{scene_noise(seed, cfg)}_{digest}"
+
+
+def _scene_one(seed: int, cfg: SceneSetConfig, inputs: tuple[int, tuple[float, ...]], cache_dir: str | None, threads: int) -> tuple[np.ndarray, np.ndarray]:
+    if cache_dir is not None:
+        root = Path(cache_dir) / scene_key(seed, cfg)
+        if not (root / "gt" / "cameras.json").exists():
+            simulate_scene(seed, cfg, root, threads)
+        return stream_sequences(load_scene_stream(root), *inputs, cfg.seq_windows)
+    with tempfile.TemporaryDirectory(prefix="asyncevgs_e2v_scene_") as tmp:
+        return stream_sequences(load_scene_stream(simulate_scene(seed, cfg, Path(tmp) / "scene", threads)), *inputs, cfg.seq_windows)
+
+
+def make_scene_dataset(seeds: range | list[int], cfg: SceneSetConfig, num_bins: int = 5, hpf_inputs: tuple[float, ...] = (), progress: bool = True,
+                       workers: int = 1, cache_dir: str | Path | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Simulate the scenes ``seeds`` -> (inputs float16 [S, T, num_bins + len(hpf_inputs), H, W], GT float32
+    [S, T, H, W]), scenes in seed order. ``workers`` > 1 simulates in that many processes (same arrays);
+    ``cache_dir`` keeps the scene folders (:func:`scene_key`; reused when present, so configs that
+    differ only in ``seq_windows`` share them)."""
+    from tqdm import tqdm
+
+    from asyncevgs.synth.scenes import PRESETS
+
+    seeds = [int(sd) for sd in seeds]
+    if cfg.preset not in PRESETS:  # checked here: an error inside a worker process reads worse
+        raise InputError(f"unknown scene preset {cfg.preset!r} (known: {', '.join(PRESETS)})")
+    for sd in seeds[:2]:
+        scene_noise(sd, cfg)
+    cache = None if cache_dir is None else str(cache_dir)
+    bar = tqdm(total=len(seeds), desc=f"simulating {cfg.preset} scenes", disable=not progress)
+    inputs = (int(num_bins), tuple(float(c) for c in hpf_inputs))
+    results: list[tuple[np.ndarray, np.ndarray]] = []
+    if workers <= 1 or len(seeds) < 2:
+        for sd in seeds:
+            results.append(_scene_one(sd, cfg, inputs, cache, 0))
+            bar.update(1)
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        # spawn, not fork: the parent may hold OpenMP thread pools (torch, numba) that a fork would break
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+            for r in ex.map(_scene_one, seeds, [cfg] * len(seeds), [inputs] * len(seeds), [cache] * len(seeds), [1] * len(seeds)):
+                results.append(r)
+                bar.update(1)
+    bar.close()
+    return np.concatenate([r[0] for r in results]), np.concatenate([r[1] for r in results])
