@@ -14,9 +14,10 @@ that evaluation never sees a training picture.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Literal
+from typing import Literal, TypeVar
 
 import numpy as np
 from scipy import ndimage
@@ -31,6 +32,7 @@ TRAIN_IMAGES = ("astronaut", "brick", "cat", "clock", "coffee", "grass", "hubble
 HELDOUT_IMAGES = ("camera", "coins", "chelsea", "gravel")
 
 Split = Literal["train", "heldout"]
+R = TypeVar("R")
 NoisePreset = Literal["clean", "realistic", "mixed"]
 
 
@@ -287,18 +289,16 @@ def _simulate_one(sd: int, cfg: SequenceConfig, split: Split) -> tuple[np.ndarra
     raise InputError(f"could not simulate a sequence for seed {sd}")
 
 
-def make_dataset(seeds: range | list[int], cfg: SequenceConfig, split: Split = "train", progress: bool = True, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """Stack sequences: voxels float32 [S, T, B, H, W], gt float32 [S, T, H, W]; flat textures are skipped
-    (the next seed is tried) so the count is exact. ``workers`` > 1 simulates in that many processes;
-    every sequence depends on its seed only, so the arrays are the same for any worker count."""
+def map_seeds(fn: Callable[..., R], seeds: list[int], args: tuple, workers: int = 1, desc: str = "", progress: bool = True, chunksize: int = 1) -> list[R]:
+    """``[fn(sd, *args) for sd in seeds]`` behind a progress bar; ``workers`` > 1 runs them in that many
+    spawned processes (results in seed order; the same as serial when ``fn`` depends on its arguments only)."""
     from tqdm import tqdm
 
-    seeds = [int(sd) for sd in seeds]
-    bar = tqdm(total=len(seeds), desc=f"simulating {split} sequences", disable=not progress, file=None)
-    results: list[tuple[np.ndarray, np.ndarray]] = []
+    bar = tqdm(total=len(seeds), desc=desc, disable=not progress)
+    results: list[R] = []
     if workers <= 1 or len(seeds) < 2:
         for sd in seeds:
-            results.append(_simulate_one(sd, cfg, split))
+            results.append(fn(sd, *args))
             bar.update(1)
     else:
         import multiprocessing as mp
@@ -306,8 +306,17 @@ def make_dataset(seeds: range | list[int], cfg: SequenceConfig, split: Split = "
 
         # spawn, not fork: the parent may hold OpenMP thread pools (torch, numba) that a fork would break
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-            for r in ex.map(_simulate_one, seeds, [cfg] * len(seeds), [split] * len(seeds), chunksize=4):
+            for r in ex.map(fn, seeds, *([a] * len(seeds) for a in args), chunksize=chunksize):
                 results.append(r)
                 bar.update(1)
     bar.close()
+    return results
+
+
+def make_dataset(seeds: range | list[int], cfg: SequenceConfig, split: Split = "train", progress: bool = True, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Stack sequences: voxels float32 [S, T, B, H, W], gt float32 [S, T, H, W]; flat textures are skipped
+    (the next seed is tried) so the count is exact. ``workers`` > 1 simulates in that many processes;
+    every sequence depends on its seed only, so the arrays are the same for any worker count."""
+    seeds = [int(sd) for sd in seeds]
+    results = map_seeds(_simulate_one, seeds, (cfg, split), workers, f"simulating {split} sequences", progress, chunksize=4)
     return np.stack([r[0] for r in results]), np.stack([r[1] for r in results])

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from asyncevgs.e2v.data import NoisePreset
+from asyncevgs.e2v.data import NoisePreset, map_seeds
 from asyncevgs.e2v.inputs import ModelInput
 from asyncevgs.errors import InputError
 from asyncevgs.events.base import Events
@@ -150,8 +150,6 @@ def make_scene_dataset(seeds: range | list[int], cfg: SceneSetConfig, num_bins: 
     [S, T, H, W]), scenes in seed order. ``workers`` > 1 simulates in that many processes (same arrays);
     ``cache_dir`` keeps the scene folders (:func:`scene_key`; reused when present, so configs that
     differ only in ``seq_windows`` share them)."""
-    from tqdm import tqdm
-
     from asyncevgs.synth.scenes import PRESETS
 
     seeds = [int(sd) for sd in seeds]
@@ -159,22 +157,8 @@ def make_scene_dataset(seeds: range | list[int], cfg: SceneSetConfig, num_bins: 
         raise InputError(f"unknown scene preset {cfg.preset!r} (known: {', '.join(PRESETS)})")
     for sd in seeds[:2]:
         scene_noise(sd, cfg)
-    cache = None if cache_dir is None else str(cache_dir)
-    bar = tqdm(total=len(seeds), desc=f"simulating {cfg.preset} scenes", disable=not progress)
     inputs = (int(num_bins), tuple(float(c) for c in hpf_inputs))
-    results: list[tuple[np.ndarray, np.ndarray]] = []
-    if workers <= 1 or len(seeds) < 2:
-        for sd in seeds:
-            results.append(_scene_one(sd, cfg, inputs, cache, 0))
-            bar.update(1)
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        # spawn, not fork: the parent may hold OpenMP thread pools (torch, numba) that a fork would break
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-            for r in ex.map(_scene_one, seeds, [cfg] * len(seeds), [inputs] * len(seeds), [cache] * len(seeds), [1] * len(seeds)):
-                results.append(r)
-                bar.update(1)
-    bar.close()
+    threads = 0 if workers <= 1 or len(seeds) < 2 else 1  # render threads per scene: all cores, or one per process
+    results = map_seeds(_scene_one, seeds, (cfg, inputs, None if cache_dir is None else str(cache_dir), threads), workers,
+                        f"simulating {cfg.preset} scenes", progress)  # fmt: skip
     return np.concatenate([r[0] for r in results]), np.concatenate([r[1] for r in results])

@@ -111,3 +111,10 @@ def test_3d_training_needs_scene_counts(tmp_path):
         train(dataclasses.replace(PRESETS["smoke-3d"], val_scenes=0), tmp_path, progress=False)
     with pytest.raises(InputError, match="planar generator"):
         train(PRESETS["smoke"], tmp_path, progress=False, scene_cache=tmp_path / "c")
+
+
+def test_worker_processes_give_the_same_arrays():
+    serial = make_scene_dataset([0, 1], TINY, 5, (1.0,), progress=False, workers=1)
+    pooled = make_scene_dataset([0, 1], TINY, 5, (1.0,), progress=False, workers=2)
+    for a, b in zip(serial, pooled):
+        np.testing.assert_array_equal(a, b)
