@@ -120,14 +120,16 @@ def structure_ssim(out: np.ndarray, gt_linear: np.ndarray, skip: int) -> float:
     return float(ssim(structure_map(fit)[:, None], structure_map(gt)[:, None]).mean())
 
 
-def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int, extra_skips: tuple[int, ...] = ()) -> dict:
+def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int, extra_skips: tuple[int, ...] = (), baselines: bool = True) -> dict:
     """streams: dicts with events, width, height, times, gt [K, H, W] linear, C, n_per (and a name).
-    Scores frames ``skip:``; ``extra_skips`` are scored from the same outputs too (``at_skip``)."""
+    Scores frames ``skip:``; ``extra_skips`` are scored from the same outputs too (``at_skip``).
+    ``baselines=False`` scores the model only (no hpf sweep, no raw integration: the costly part)."""
     skips = (skip, *extra_skips)
-    rows: dict = {sk: {"learned": [], "hpf": {str(c): [] for c in CUTOFFS_HZ}, "struct_learned": [], "struct_hpf": {str(c): [] for c in CUTOFFS_HZ}} for sk in skips}
+    cutoffs = CUTOFFS_HZ if baselines else ()
+    rows: dict = {sk: {"learned": [], "hpf": {str(c): [] for c in cutoffs}, "struct_learned": [], "struct_hpf": {str(c): [] for c in cutoffs}} for sk in skips}
     for s in streams:
         out = reconstruct_learned(model, s["events"], s["width"], s["height"], s["times"], s["n_per"])
-        hpf_out = {c: reconstruct_hpf(s["events"], s["width"], s["height"], s["times"], c, s["C"]) for c in CUTOFFS_HZ}
+        hpf_out = {c: reconstruct_hpf(s["events"], s["width"], s["height"], s["times"], c, s["C"]) for c in cutoffs}
         for sk, res in rows.items():
             res["learned"].append(score(out, s["gt"], sk))
             res["struct_learned"].append(structure_ssim(out, s["gt"], sk))
@@ -139,12 +141,14 @@ def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int, ext
         return {"ssim": float(np.mean([r["ssim"] for r in rows])), "mse": float(np.mean([r["mse"] for r in rows])), "n": len(rows)}
 
     def summary(res: dict, sk: int) -> dict:
+        out = {"skip_frames": sk, "learned": mean(res["learned"]), "learned_per_stream_ssim": [r["ssim"] for r in res["learned"]]}
+        if not baselines:
+            out["structure_ssim"] = {"learned": float(np.mean(res["struct_learned"]))}
+            return out
         hpf = {c: mean(v) for c, v in res["hpf"].items()}
         best = max((c for c in hpf if float(c) > 0), key=lambda c: hpf[c]["ssim"])  # tuned on the test data itself
         return {
-            "skip_frames": sk,
-            "learned": mean(res["learned"]),
-            "learned_per_stream_ssim": [r["ssim"] for r in res["learned"]],
+            **out,
             "hpf_tuned_per_stream_ssim": [r["ssim"] for r in res["hpf"][best]],
             "hpf_sweep": hpf,
             "hpf_best_cutoff_hz": float(best),

@@ -19,6 +19,7 @@ package: ``asyncevgs e2v train --preset firenet-3d-cpu``, ``asyncevgs/e2v/data3d
 
 from __future__ import annotations
 
+import copy
 import json
 import sys
 import time
@@ -37,7 +38,7 @@ sys.path.insert(0, str(REPO / "bench"))
 import e2v as B  # noqa: E402
 
 from asyncevgs.e2v.checkpoint import SHIPPED_WEIGHTS, load_checkpoint, save_checkpoint  # noqa: E402
-from asyncevgs.e2v.train import LossConfig, cosine_lr, optimise  # noqa: E402
+from asyncevgs.e2v.train import _TRUNK, LossConfig, cosine_lr, optimise  # noqa: E402
 
 
 @dataclass
@@ -61,19 +62,20 @@ class Args:
 
 
 def simulate_training_scenes(a: Args) -> list[Path]:
-    from asyncevgs.synth.simulate import SimConfig, simulate
+    from asyncevgs.e2v.data3d import SceneSetConfig, simulate_scene
+    from asyncevgs.synth.simulate import SimConfig
 
+    base = SimConfig()  # the simulator's default threshold and texture size, as in round 3b
     out = []
     for preset in a.train_presets.split(","):
         for noise in ("clean", "realistic"):
+            cfg = SceneSetConfig(preset=preset, noise=noise, gt_hz=a.gt_hz, threshold_mean=base.contrast_threshold, threshold_std=0.0,  # type: ignore[arg-type]
+                                 texture_size=base.texture_size)  # fmt: skip
             for i in range(a.seeds):
                 root = B.RESULTS / "e2v_3d_train" / f"{preset}_{noise}_{8000 + i}"
                 if not (root / "gt" / "cameras.json").exists():
-                    base = SimConfig()
-                    cfg = replace(base, preset=preset, seed=8000 + i, noise=noise, duration_s=1.0, gt_event_rate_hz=a.gt_hz, n_test=1,
-                                  rgb=replace(base.rgb, width=96, height=54), event=replace(base.event, width=96, height=54))  # fmt: skip
                     t = time.time()
-                    simulate(cfg, root, overwrite=True, progress=False)
+                    simulate_scene(8000 + i, cfg, root)
                     print(f"simulated {root.name} in {time.time() - t:.0f} s", file=sys.stderr, flush=True)
                 out.append(root)
     return out
@@ -100,8 +102,7 @@ def initial_model(a: Args) -> torch.nn.Module:
     model = FireNet(replace(init.cfg, hpf_skip=True, trunk_hpf=a.skip == "trunk"))
     own = model.state_dict()
     # the trunk (and, on the voxel grid only, the head's voxel-grid input channels) from the init
-    take = {k: v[:, : own[k].shape[1]] if k == "head.conv2d.weight" else v for k, v in init.state_dict().items()
-            if k.split(".")[0] in ("head", "G1", "R1", "G2", "R2")}  # fmt: skip
+    take = {k: v[:, : own[k].shape[1]] if k == "head.conv2d.weight" else v for k, v in init.state_dict().items() if k.split(".")[0] in _TRUNK}
     model.load_state_dict(take, strict=False)
     return model
 
@@ -110,6 +111,7 @@ def main(a: Args) -> int:
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
     model = initial_model(a)
+    start_model = copy.deepcopy(model).eval() if a.skip != "off" else None  # the residual model before training: the gated filter bank
     roots = simulate_training_scenes(a)
     parts = [scene_sequences(r, model, a.seq_windows) for r in roots]
     vox = torch.from_numpy(np.concatenate([p[0] for p in parts]))
@@ -129,14 +131,13 @@ def main(a: Args) -> int:
     test_presets = [p for p in B.PRESETS_3D if p not in a.train_presets.split(",")]
     report: dict = {"args": {k: str(v) for k, v in vars(a).items()}, "train_seconds": train_s, "pool": list(vox.shape), "test_presets": test_presets}
     init_model = load_checkpoint(a.init)
-    start_model = initial_model(a).eval() if a.skip != "off" else None  # the residual model before training: the gated filter bank
     for noise in ("clean", "realistic"):
         streams = [B._load_scene(B.RESULTS / "e2v_scenes3d" / f"{p}_{noise}_{sd}") for p in test_presets for sd in (7000, 7001, 7002)
                    if (B.RESULTS / "e2v_scenes3d" / f"{p}_{noise}_{sd}" / "gt" / "cameras.json").exists()]  # fmt: skip
         r = B.evaluate_streams(streams, model, 20)
-        r0 = B.evaluate_streams(streams, init_model, 20)
+        r0 = B.evaluate_streams(streams, init_model, 20, baselines=False)  # the filters were scored with r
         if start_model is not None:
-            report.setdefault("start", {})[noise] = B.evaluate_streams(streams, start_model, 20)["learned"]
+            report.setdefault("start", {})[noise] = B.evaluate_streams(streams, start_model, 20, baselines=False)["learned"]
         report[noise] = {"finetuned": r["learned"], "init": r0["learned"], "hpf_tuned": r["hpf_tuned"], "hpf_cutoff_hz": r["hpf_best_cutoff_hz"],
                          "raw": r["raw_integration"], "streams": r["streams"], "finetuned_per_stream": r["learned_per_stream_ssim"],
                          "init_per_stream": r0["learned_per_stream_ssim"], "hpf_per_stream": r["hpf_tuned_per_stream_ssim"]}  # fmt: skip

@@ -15,6 +15,7 @@ import json
 import tempfile
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,6 +23,9 @@ from asyncevgs.e2v.data import NoisePreset, map_seeds
 from asyncevgs.e2v.inputs import ModelInput
 from asyncevgs.errors import InputError
 from asyncevgs.events.base import Events
+
+if TYPE_CHECKING:
+    from asyncevgs.synth.simulate import SimConfig
 
 
 @dataclass
@@ -68,17 +72,22 @@ def scene_threshold(seed: int, cfg: SceneSetConfig) -> float:
     return float(np.clip(rng.normal(cfg.threshold_mean, cfg.threshold_std), 0.08, 0.4))
 
 
-def simulate_scene(seed: int, cfg: SceneSetConfig, root: str | Path, threads: int = 0) -> Path:
-    """Simulate scene ``seed`` into the folder ``root`` (overwritten) on ``threads`` render threads (0: all
-    cores; the result does not depend on it); returns ``root``."""
-    from asyncevgs.synth.simulate import SimConfig, simulate
+def scene_sim_config(seed: int, cfg: SceneSetConfig, threads: int = 0) -> SimConfig:
+    """The simulator config of scene ``seed`` (``threads`` render threads, 0: all cores; the scene does not depend on it)."""
+    from asyncevgs.synth.simulate import SimConfig
 
     base = SimConfig()
-    sim = replace(base, preset=cfg.preset, seed=int(seed), noise=scene_noise(seed, cfg), duration_s=cfg.duration_s,  # type: ignore[arg-type]
-                  gt_event_rate_hz=cfg.gt_hz, contrast_threshold=scene_threshold(seed, cfg), n_test=1, texture_size=cfg.texture_size,
-                  rgb=replace(base.rgb, width=cfg.width, height=cfg.height), event=replace(base.event, width=cfg.width, height=cfg.height),
-                  threads=threads)  # fmt: skip
-    simulate(sim, root, overwrite=True, progress=False)
+    return replace(base, preset=cfg.preset, seed=int(seed), noise=scene_noise(seed, cfg), duration_s=cfg.duration_s,  # type: ignore[arg-type]
+                   gt_event_rate_hz=cfg.gt_hz, contrast_threshold=scene_threshold(seed, cfg), n_test=1, texture_size=cfg.texture_size,
+                   rgb=replace(base.rgb, width=cfg.width, height=cfg.height), event=replace(base.event, width=cfg.width, height=cfg.height),
+                   threads=threads)  # fmt: skip
+
+
+def simulate_scene(seed: int, cfg: SceneSetConfig, root: str | Path, threads: int = 0) -> Path:
+    """Simulate scene ``seed`` into the folder ``root`` (overwritten); returns ``root``."""
+    from asyncevgs.synth.simulate import simulate
+
+    simulate(scene_sim_config(seed, cfg, threads), root, overwrite=True, progress=False)
     return Path(root)
 
 
