@@ -200,6 +200,11 @@ class E2VIDConfig:
     norm: str | None = "BN"  # BN | IN | None
     use_upsample_conv: bool = False  # False: transposed-conv decoders (released lightweight model)
     skip_type: str = "sum"  # sum | concat
+    # extra input channels: high-pass-filter states at these cutoffs, Hz (inputs.py); () as released
+    hpf_inputs: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        self.hpf_inputs = tuple(float(c) for c in (self.hpf_inputs or ()))  # checkpoints store a list
 
 
 @dataclass
@@ -235,7 +240,7 @@ class UNetRecurrent(nn.Module):
         self.cfg = cfg
         base, n = cfg.base_num_channels, cfg.num_encoders
         cat = cfg.skip_type == "concat"
-        self.head = ConvLayer(cfg.num_bins, base, 5, 1, 2)
+        self.head = ConvLayer(cfg.num_bins + len(cfg.hpf_inputs), base, 5, 1, 2)
         self.encoders = nn.ModuleList(
             RecurrentConvLayer(base * 2**i, base * 2 ** (i + 1), 5, 2, 2, cfg.recurrent_block_type, cfg.norm) for i in range(n)
         )
@@ -270,7 +275,7 @@ class UNetRecurrent(nn.Module):
 
 
 class E2VIDRecurrent(nn.Module):
-    """E2VID: voxel grid [B, num_bins, H, W] -> image [B, 1, H, W] in [0, 1], recurrent state.
+    """E2VID: voxel grid [B, num_bins (+ len(hpf_inputs)), H, W] -> image [B, 1, H, W] in [0, 1], recurrent state.
 
     H and W may be anything: the input is zero-padded to a multiple of 2**num_encoders and the output
     cropped back, as the released reconstructor does.

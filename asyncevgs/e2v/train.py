@@ -60,6 +60,7 @@ class TrainConfig:
 
     arch: Literal["FireNet", "E2VIDRecurrent"] = "FireNet"  # model family
     base_channels: int = 16  # FireNet width (E2VID: base_num_channels)
+    norm: Literal["BN", "IN"] | None = "BN"  # E2VID only: normalisation of its layers (BN | IN | None; BN as released)
     hpf_skip: bool = False  # FireNet: residual output on the hpf input states (models.FireNet); needs data.hpf_inputs
     trunk_hpf: bool = True  # FireNet with hpf_skip: the layers below the output see the hpf states too
     train_sequences: int = 320  # simulated training pool size
@@ -122,6 +123,12 @@ PRESETS: dict[str, TrainConfig] = {
         hpf_skip=True, data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256), train_scenes=48, val_scenes=4,
         iterations=800, batch=4, chunk=16, lr=5e-4, warmup=0, val_every=200, init="firenet-hpf-cpu", init_modules=_TRUNK,
     ),
+    # round 5 (issue 4, not shipped): an E2VID-class recurrent UNet (3 stride-2 encoders, base width 8,
+    # 671k parameters, no normalisation) with the two hpf input channels, from scratch on the same scenes
+    "e2vid8-3d-cpu": TrainConfig(
+        arch="E2VIDRecurrent", base_channels=8, norm=None, data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256),
+        train_scenes=48, val_scenes=4, iterations=1200, batch=4, chunk=16, lr=1e-3, warmup=30, val_every=300,
+    ),
     "smoke": TrainConfig(
         train_sequences=4, val_sequences=2, data=SequenceConfig(width=32, height=32, num_windows=5), iterations=3, batch=2, val_every=2, warmup=1,
         loss=LossConfig(burn_in=1),
@@ -148,9 +155,9 @@ def build(cfg: TrainConfig) -> FireNet | E2VIDRecurrent:
         return FireNet(FireNetConfig(num_bins=cfg.data.num_bins, base_num_channels=cfg.base_channels, final_activation="sigmoid", hpf_inputs=cfg.data.hpf_inputs,
                                      hpf_skip=cfg.hpf_skip, trunk_hpf=cfg.trunk_hpf))
     if cfg.arch == "E2VIDRecurrent":
-        if cfg.data.hpf_inputs or cfg.hpf_skip:
-            raise InputError("hpf_inputs / hpf_skip are implemented for FireNet only")
-        return E2VIDRecurrent(E2VIDConfig(num_bins=cfg.data.num_bins, base_num_channels=cfg.base_channels))
+        if cfg.hpf_skip:
+            raise InputError("hpf_skip is implemented for FireNet only")
+        return E2VIDRecurrent(E2VIDConfig(num_bins=cfg.data.num_bins, base_num_channels=cfg.base_channels, hpf_inputs=cfg.data.hpf_inputs, norm=cfg.norm))
     raise InputError(f"unknown arch {cfg.arch!r} (FireNet | E2VIDRecurrent)")
 
 

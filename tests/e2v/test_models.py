@@ -172,6 +172,25 @@ def test_firenet_with_hpf_inputs(tmp_path: Path) -> None:
     assert out.shape == (1, 1, 10, 12)
 
 
+def test_e2vid_with_hpf_inputs(tmp_path: Path) -> None:
+    from asyncevgs.e2v.inputs import model_input_for
+    from asyncevgs.events.base import Events
+
+    torch.manual_seed(0)
+    m = E2VIDRecurrent(E2VIDConfig(base_num_channels=4, norm=None, hpf_inputs=(1.0, 10.0)))
+    assert m.unetrecurrent.head.conv2d.weight.shape[1] == 7  # voxel bins + one channel per filter
+    save_checkpoint(tmp_path / "u.pt", m)
+    m2 = load_checkpoint(tmp_path / "u.pt")
+    assert isinstance(m2, E2VIDRecurrent) and m2.cfg.hpf_inputs == (1.0, 10.0) and m2.cfg.norm is None
+    ev = Events([1, 2, 3], [0, 5, 9], [10, 20, 30], [1, -1, 1])
+    x = model_input_for(m2, 12, 10)(ev, 31)
+    assert x.shape == (1, 7, 10, 12)
+    out, _ = m2(x)
+    assert out.shape == (1, 1, 10, 12) and torch.equal(out, m.eval()(x)[0])
+    # the released layout is untouched: a 5-channel head without hpf_inputs
+    assert E2VIDRecurrent(E2VIDConfig()).unetrecurrent.head.conv2d.weight.shape[1] == 5
+
+
 def test_firenet_hpf_skip_starts_as_the_slow_filter(tmp_path: Path) -> None:
     torch.manual_seed(0)
     m = FireNet(FireNetConfig(final_activation="sigmoid", hpf_inputs=(1.0, 10.0), hpf_skip=True))

@@ -129,3 +129,15 @@ def test_cli_offers_every_preset():
     from asyncevgs.e2v.cli import Train
 
     assert set(typing.get_args(typing.get_type_hints(Train)["preset"])) == set(PRESETS)
+
+
+def test_e2vid_with_hpf_inputs_trains(tmp_path: Path) -> None:
+    from asyncevgs.e2v.data import SequenceConfig
+    from asyncevgs.e2v.models import E2VIDRecurrent
+
+    cfg = dataclasses.replace(PRESETS["smoke"], arch="E2VIDRecurrent", base_channels=4, norm=None, data=SequenceConfig(width=32, height=32, num_windows=5, hpf_inputs=(1.0,)))
+    log = train(cfg, tmp_path / "u", progress=False)
+    m = load_checkpoint(tmp_path / "u" / "model.pt")
+    assert isinstance(m, E2VIDRecurrent) and m.cfg.hpf_inputs == (1.0,) and m.cfg.base_num_channels == 4
+    assert 0 < log["val"][-1]["ssim"] < 1
+    assert PRESETS["e2vid8-3d-cpu"].arch == "E2VIDRecurrent" and PRESETS["e2vid8-3d-cpu"].data.hpf_inputs == (1.0, 10.0)
