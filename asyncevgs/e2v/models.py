@@ -188,6 +188,11 @@ class ResidualBlock(nn.Module):
         return torch.relu(out + x)
 
 
+def _cutoffs(values: object) -> tuple[float, ...]:
+    """Config field ``hpf_inputs`` as a tuple of floats (checkpoints store a list)."""
+    return tuple(float(c) for c in (values or ()))  # type: ignore[union-attr]
+
+
 @dataclass
 class E2VIDConfig:
     """Configuration of the recurrent UNet; the defaults are the released E2VID_lightweight's."""
@@ -204,7 +209,7 @@ class E2VIDConfig:
     hpf_inputs: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
-        self.hpf_inputs = tuple(float(c) for c in (self.hpf_inputs or ()))  # checkpoints store a list
+        self.hpf_inputs = _cutoffs(self.hpf_inputs)
 
 
 @dataclass
@@ -225,7 +230,7 @@ class FireNetConfig:
     trunk_hpf: bool = True
 
     def __post_init__(self) -> None:
-        self.hpf_inputs = tuple(float(c) for c in (self.hpf_inputs or ()))  # checkpoints store a list
+        self.hpf_inputs = _cutoffs(self.hpf_inputs)
         if self.hpf_skip and not self.hpf_inputs:
             raise InputError("FireNet hpf_skip needs hpf_inputs (the states it passes through)")
 
