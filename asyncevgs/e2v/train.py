@@ -338,9 +338,13 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
         tr_vox, tr_gt = make_dataset(range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.train_sequences), cfg.data, "train", progress, workers=cfg.threads)
         va_vox, va_gt = make_dataset(range(cfg.val_sequences), cfg.data, "heldout", progress, workers=cfg.threads)
     else:
-        inputs = dict(num_bins=cfg.data.num_bins, hpf_inputs=cfg.data.hpf_inputs, progress=progress, workers=cfg.threads, cache_dir=scene_cache)
-        tr_vox, tr_gt = make_scene_dataset(range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.train_scenes), cfg.scenes, **inputs)  # type: ignore[arg-type]
-        va_vox, va_gt = make_scene_dataset(range(VAL_SCENE_SEED, VAL_SCENE_SEED + cfg.val_scenes), cfg.scenes, **inputs)  # type: ignore[arg-type]
+        sc = cfg.scenes
+
+        def scenes(first: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+            return make_scene_dataset(range(first, first + n), sc, cfg.data.num_bins, cfg.data.hpf_inputs, progress, cfg.threads, scene_cache)
+
+        tr_vox, tr_gt = scenes(cfg.seed * 100_000, cfg.train_scenes)
+        va_vox, va_gt = scenes(VAL_SCENE_SEED, cfg.val_scenes)
     tr_vox16 = torch.from_numpy(tr_vox.astype(np.float16, copy=False))  # halves the pool's memory
     tr_gt_t = torch.from_numpy(tr_gt)
     del tr_vox
