@@ -21,7 +21,7 @@ GROUPS: dict[str, tuple[str, str]] = {
     "events": ("asyncevgs.events.cli", "inspect and convert raw event streams (info, convert)"),
     "scene": ("asyncevgs.scene_cli", "validate a scene folder (check)"),
     "simulate": ("asyncevgs.synth.cli", "generate a synthetic blurred-RGB + event scene with ground truth"),
-    "e2v": ("asyncevgs.e2v.cli", "events to grayscale frames (run, train)"),
+    "e2v": ("asyncevgs.e2v.cli", "events to grayscale frames (run, train, average)"),
     "demo": ("asyncevgs.demo", "run the pipeline that exists so far on an embedded default scene"),
 }
 

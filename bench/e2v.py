@@ -40,7 +40,9 @@ import tyro
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from asyncevgs.e2v.checkpoint import SHIPPED_WEIGHTS, load_checkpoint  # noqa: E402
+from asyncevgs.e2v.checkpoint import SHIPPED_CLEAN_WEIGHTS, SHIPPED_WEIGHTS, load_checkpoint  # noqa: E402
+from asyncevgs.e2v.ensemble import FlipEnsemble  # noqa: E402
+from asyncevgs.e2v.gate import GateConfig, gate_events  # noqa: E402
 from asyncevgs.e2v.data import SequenceConfig, make_sequence  # noqa: E402
 from asyncevgs.e2v.evaluate import reconstruct_hpf, reconstruct_learned, score  # noqa: E402
 from asyncevgs.e2v.hpf import HighPassFilter  # noqa: E402
@@ -57,7 +59,10 @@ SEED_3D = 7000  # first held-out 3D scene seed
 @dataclass
 class Args:
     quick: bool = False  # fewer sequences and scenes (a smoke run)
-    weights: Path = SHIPPED_WEIGHTS  # checkpoint of the learned method
+    weights: Path = SHIPPED_WEIGHTS  # checkpoint of the learned method (the general network)
+    clean_weights: Path = SHIPPED_CLEAN_WEIGHTS  # the clean network that the noise gate picks for clean streams
+    gate: bool = True  # learned = the gated pair (as ``e2v run --method learned``); --no-gate: --weights alone
+    clean_flips: bool = True  # the clean network as a 4-way mirror ensemble (as ``e2v run``)
     seed: int = 0  # first held-out sequence / scene seed
     threads: int = 2  # torch threads
     skip: int = 2  # frames left out of the scores at the start of each sequence
@@ -120,15 +125,27 @@ def structure_ssim(out: np.ndarray, gt_linear: np.ndarray, skip: int) -> float:
     return float(ssim(structure_map(fit)[:, None], structure_map(gt)[:, None]).mean())
 
 
-def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int, extra_skips: tuple[int, ...] = (), baselines: bool = True) -> dict:
+def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int, extra_skips: tuple[int, ...] = (), baselines: bool = True,
+                     clean_model: torch.nn.Module | None = None) -> dict:  # fmt: skip
     """streams: dicts with events, width, height, times, gt [K, H, W] linear, C, n_per (and a name).
     Scores frames ``skip:``; ``extra_skips`` are scored from the same outputs too (``at_skip``).
-    ``baselines=False`` scores the model only (no hpf sweep, no raw integration: the costly part)."""
+    ``baselines=False`` scores the model only (no hpf sweep, no raw integration: the costly part).
+    ``clean_model``: learned is the gated pair: the noise gate (``gate.py``, default settings) picks
+    it or ``model`` per stream; where it picks the clean one, ``model``'s score is kept too (``gate``)."""
     skips = (skip, *extra_skips)
     cutoffs = CUTOFFS_HZ if baselines else ()
     rows: dict = {sk: {"learned": [], "hpf": {str(c): [] for c in cutoffs}, "struct_learned": [], "struct_hpf": {str(c): [] for c in cutoffs}} for sk in skips}
+    gate_rows = []
     for s in streams:
-        out = reconstruct_learned(model, s["events"], s["width"], s["height"], s["times"], s["n_per"])
+        net = model
+        if clean_model is not None:
+            g = gate_events(s["events"], s["width"], s["height"], GateConfig())
+            row = {"stream": s.get("name", str(len(gate_rows))), "spread_ratio": g.spread_ratio, "choice": g.choice}
+            if g.choice == "clean":
+                net = clean_model
+                row["general_ssim"] = score(reconstruct_learned(model, s["events"], s["width"], s["height"], s["times"], s["n_per"]), s["gt"], skip)["ssim"]
+            gate_rows.append(row)
+        out = reconstruct_learned(net, s["events"], s["width"], s["height"], s["times"], s["n_per"])
         hpf_out = {c: reconstruct_hpf(s["events"], s["width"], s["height"], s["times"], c, s["C"]) for c in cutoffs}
         for sk, res in rows.items():
             res["learned"].append(score(out, s["gt"], sk))
@@ -159,6 +176,8 @@ def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int, ext
 
     out = summary(rows[skip], skip)
     out["streams"] = [s.get("name", str(i)) for i, s in enumerate(streams)]
+    if clean_model is not None:
+        out["gate"] = gate_rows
     if extra_skips:
         out["at_skip"] = {str(sk): summary(rows[sk], sk) for sk in extra_skips}
     return out
@@ -218,7 +237,10 @@ def scene3d_streams(noise: str, n_seeds: int, work: Path, regenerate: bool, firs
     return out, info
 
 
-def real_section(weights: Path) -> dict:
+def real_section(weights: Path, clean_weights: Path | None) -> dict:
+    """Frames of the real recordings. With ``clean_weights`` the learned method is gated like
+    ``e2v run --method learned`` (the gate's ratio and choice are kept in the rows; a stream gated to
+    the clean network would run here without its mirror ensemble: none of the recordings is)."""
     from PIL import Image
 
     from asyncevgs.e2v.run import E2VRunConfig, run_e2v
@@ -228,14 +250,24 @@ def real_section(weights: Path) -> dict:
     for f in sorted(src.glob("*.raw")):
         for method in ("learned", "hpf"):
             out = RESULTS / "e2v_real" / f"{f.stem}_{method}"
-            cfg = E2VRunConfig(method="checkpoint" if method == "learned" else "hpf", checkpoint=weights if method == "learned" else None, num_frames=12, progress=False)
+            ckpt = weights
+            gate = None
+            if method == "learned" and clean_weights is not None:
+                from asyncevgs.events import open_events
+                from asyncevgs.e2v.gate import gate_stream
+
+                with open_events(f) as rd:
+                    g = gate_stream(rd.chunks(), int(rd.width), int(rd.height))
+                gate = {"spread_ratio": g.spread_ratio, "choice": g.choice}
+                ckpt = clean_weights if g.choice == "clean" else weights
+            cfg = E2VRunConfig(method="checkpoint" if method == "learned" else "hpf", checkpoint=ckpt if method == "learned" else None, num_frames=12, progress=False)
             s = run_e2v(f, out, cfg)
             meta = json.loads((out / "frames.json").read_text())
             imgs = [np.array(Image.open(out / e["file"])) for e in meta["frames"]]
             st = np.array([im.std() for im in imgs])
             sat = np.array([((im <= 1) | (im >= 254)).mean() for im in imgs])
             rows[f"{f.stem}/{method}"] = {"frames": len(imgs), "fps": s["frames_per_second"], "nan": bool(any(not np.isfinite(im).all() for im in imgs)),
-                                          "min_std": float(st.min()), "max_saturated_frac": float(sat.max()), "constant_frames": int((st < 2).sum())}  # fmt: skip
+                                          "min_std": float(st.min()), "max_saturated_frac": float(sat.max()), "constant_frames": int((st < 2).sum()), "gate": gate}  # fmt: skip
             pick = [imgs[i] for i in np.linspace(0, len(imgs) - 1, 4).round().astype(int)]
             tiles.append(np.concatenate([np.array(Image.fromarray(p).resize((320, int(320 * p.shape[0] / p.shape[1])))) for p in pick], 1))
     hmax = max(t.shape[0] for t in tiles)
@@ -244,21 +276,27 @@ def real_section(weights: Path) -> dict:
     return rows
 
 
-def speed_section(model: torch.nn.Module, threads: int) -> dict:
+def _network_fps(model: torch.nn.Module, wins: list[Events], W: int, H: int) -> float:
+    state = None
+    mk = model_input_for(model, W, H)
+    with torch.inference_mode():
+        model(mk(wins[0], int(wins[0].t[-1])), None)  # warm-up
+        t = time.perf_counter()
+        for w in wins[1:]:
+            _, state = model(mk(w, int(w.t[-1])), state)
+    return (len(wins) - 1) / (time.perf_counter() - t)
+
+
+def speed_section(model: torch.nn.Module, threads: int, clean_model: torch.nn.Module | None = None) -> dict:
+    """Frames/s of the general network, the clean one as run (mirror ensemble) and the filter."""
     torch.set_num_threads(threads)
     rng = np.random.default_rng(0)
     res = {}
     for W, H, reps in ((320, 180, 8), (1280, 720, 3)):
         n = int(0.35 * W * H)
         wins = [Events(rng.integers(0, W, n), rng.integers(0, H, n), np.sort(rng.integers(0, 30_000, n)) + 30_000 * k, rng.choice([-1, 1], n)) for k in range(reps + 1)]
-        state = None
-        mk = model_input_for(model, W, H)
-        with torch.inference_mode():
-            model(mk(wins[0], int(wins[0].t[-1])), None)  # warm-up
-            t = time.perf_counter()
-            for w in wins[1:]:
-                _, state = model(mk(w, int(w.t[-1])), state)
-            learned = reps / (time.perf_counter() - t)
+        learned = _network_fps(model, wins, W, H)
+        clean = _network_fps(clean_model, wins, W, H) if clean_model is not None else None
         f = HighPassFilter(W, H, 5.0, 0.2)
         f.update(wins[0])
         t = time.perf_counter()
@@ -266,7 +304,7 @@ def speed_section(model: torch.nn.Module, threads: int) -> dict:
             f.update(w)
             f.display(int(w.t[-1]))
         hpf = reps / (time.perf_counter() - t)
-        res[f"{W}x{H}"] = {"learned_fps": learned, "hpf_fps": hpf, "events_per_window": n, "threads": threads}
+        res[f"{W}x{H}"] = {"learned_fps": learned, "learned_clean_fps": clean, "hpf_fps": hpf, "events_per_window": n, "threads": threads}
     return res
 
 
@@ -274,31 +312,39 @@ def main(args: Args) -> int:
     RESULTS.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(args.threads)
     model = load_checkpoint(args.weights)
+    clean = None
+    if args.gate:
+        if not args.clean_weights.is_file():
+            raise SystemExit(f"{args.clean_weights}: no such clean network; pass --no-gate to score --weights alone")
+        clean = load_checkpoint(args.clean_weights)
+        if args.clean_flips:
+            clean = FlipEnsemble(clean)
     sections = set(args.sections.split(","))
     n_seq = 3 if args.quick else args.sequences
     n_scene = 1 if args.quick else args.scenes
-    report: dict = {"weights": str(args.weights), "args": {k: str(v) for k, v in vars(args).items()}}
+    report: dict = {"weights": str(args.weights), "clean_weights": str(args.clean_weights) if args.gate else None, "args": {k: str(v) for k, v in vars(args).items()}}
     t0 = time.time()
     for noise in ("clean", "realistic"):
         if "synth" in sections:
-            report[f"synth_{noise}"] = evaluate_streams(synth_streams(noise, n_seq, 1000 + args.seed), model, args.skip)
+            report[f"synth_{noise}"] = evaluate_streams(synth_streams(noise, n_seq, 1000 + args.seed), model, args.skip, clean_model=clean)
             print(f"[{time.time() - t0:.0f} s] held-out generator, {noise}: done", file=sys.stderr, flush=True)
         if "scenes" in sections:
-            report[f"scenes_{noise}"] = evaluate_streams(scene_streams(noise, n_scene, 500 + args.seed, RESULTS / "e2v_scenes"), model, args.skip)
+            report[f"scenes_{noise}"] = evaluate_streams(scene_streams(noise, n_scene, 500 + args.seed, RESULTS / "e2v_scenes"), model, args.skip,
+                                                          clean_model=clean)  # fmt: skip
             print(f"[{time.time() - t0:.0f} s] 3D simulator tiny scenes, {noise}: done", file=sys.stderr, flush=True)
         if "scenes3d" in sections:
             streams, info = scene3d_streams(noise, 1 if args.quick else args.scene3d_seeds, RESULTS / "e2v_scenes3d", args.regenerate,
                                            args.scene3d_first_seed)
             skip3d = int(round(args.scene_skip_s * 100.0))  # GT frames are at 100 Hz
-            report[f"scenes3d_{noise}"] = evaluate_streams(streams, model, skip3d, extra_skips=(args.skip,))
+            report[f"scenes3d_{noise}"] = evaluate_streams(streams, model, skip3d, extra_skips=(args.skip,), clean_model=clean)
             report[f"scenes3d_{noise}"]["simulator"] = info
             report[f"scenes3d_{noise}"]["oracle_exact_log_hpf"] = oracle_scores(streams, skip3d)
             del streams
             print(f"[{time.time() - t0:.0f} s] held-out 3D scenes, {noise}: done", file=sys.stderr, flush=True)
     if "real" in sections:
-        report["real"] = real_section(args.weights)
+        report["real"] = real_section(args.weights, args.clean_weights if args.gate else None)
     if "speed" in sections:
-        report["speed"] = speed_section(model, args.threads)
+        report["speed"] = speed_section(model, args.threads, clean)
     report["bench_seconds"] = round(time.time() - t0, 1)
     (RESULTS / f"{args.name}.json").write_text(json.dumps(report, indent=2) + "\n")
 
@@ -318,8 +364,14 @@ def main(args: Args) -> int:
             o = r["oracle_exact_log_hpf"]
             print(f"\n{key} oracle (not a method): hpf on the true log intensity, no events: SSIM {o['best']['ssim']:.4f} at {o['best_cutoff_hz']:g} Hz")
             print(f"\n{key} per scene (SSIM learned / tuned hpf at {r['hpf_best_cutoff_hz']:g} Hz):")
-            for name, a, b in zip(r["streams"], r["learned_per_stream_ssim"], r["hpf_tuned_per_stream_ssim"]):
-                print(f"  {name:<28} {a:.4f} / {b:.4f}")
+            gates = r.get("gate") or [None] * len(r["streams"])
+            for name, a, b, g in zip(r["streams"], r["learned_per_stream_ssim"], r["hpf_tuned_per_stream_ssim"], gates):
+                tag = "" if g is None else f"   gate: {g['choice']} ({g['spread_ratio']:.2f})" + (f", general network {g['general_ssim']:.4f}" if "general_ssim" in g else "")
+                print(f"  {name:<28} {a:.4f} / {b:.4f}{tag}")
+    for key in ("synth_clean", "synth_realistic", "scenes_clean", "scenes_realistic", "scenes3d_clean", "scenes3d_realistic"):
+        if "gate" in report.get(key, {}):
+            ch = [g["choice"] for g in report[key]["gate"]]
+            print(f"noise gate, {key}: {ch.count('clean')} of {len(ch)} streams to the clean network")
     if "real" in report:
         print("\nreal recordings: frames, min std, max saturated fraction, constant frames, frames/s")
         for k, v in report["real"].items():
@@ -327,7 +379,8 @@ def main(args: Args) -> int:
     if "speed" in report:
         print("\nspeed (frames/s, voxel grid + model, %d threads):" % args.threads)
         for k, v in report["speed"].items():
-            print(f"  {k:<10} learned {v['learned_fps']:>8.2f}   hpf {v['hpf_fps']:>8.2f}   ({v['events_per_window']} events/window)")
+            cl = f"   clean network (as run) {v['learned_clean_fps']:>7.2f}" if v.get("learned_clean_fps") else ""
+            print(f"  {k:<10} learned (general) {v['learned_fps']:>8.2f}{cl}   hpf {v['hpf_fps']:>8.2f}   ({v['events_per_window']} events/window)")
     print(f"\nwrote {RESULTS / (args.name + '.json')} ({report['bench_seconds']:.0f} s)")
     return 0
 

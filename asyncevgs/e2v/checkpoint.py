@@ -14,7 +14,7 @@ Accepted layouts:
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import torch
 
@@ -23,7 +23,8 @@ from asyncevgs.errors import InputError
 from asyncevgs.fileio import atomic_path
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
-SHIPPED_WEIGHTS = WEIGHTS_DIR / "firenet_asyncevgs.pt"
+SHIPPED_WEIGHTS = WEIGHTS_DIR / "firenet_asyncevgs.pt"  # the general network (clean and noisy streams)
+SHIPPED_CLEAN_WEIGHTS = WEIGHTS_DIR / "firenet_asyncevgs_clean.pt"  # fine-tuned on noise-free streams only (``gate.py``)
 
 
 def _infer_arch(state_dict: dict[str, Any]) -> str | None:
@@ -113,11 +114,39 @@ def load_checkpoint(path: str | Path) -> E2VModel:
     return model_from_checkpoint_dict(ckpt, path)
 
 
-def load_shipped() -> E2VModel:
-    """The FireNet weights trained in this project (``asyncevgs/e2v/weights/``)."""
-    if not SHIPPED_WEIGHTS.is_file():
-        raise InputError("the shipped E2V weights are missing from this installation; use --method hpf or --checkpoint", SHIPPED_WEIGHTS)
-    return load_checkpoint(SHIPPED_WEIGHTS)
+def shipped_path(which: Literal["general", "clean"] = "general") -> Path:
+    """File of a shipped network: ``general`` (any stream) or ``clean`` (noise-free streams)."""
+    if which == "general":
+        return SHIPPED_WEIGHTS
+    elif which == "clean":
+        return SHIPPED_CLEAN_WEIGHTS
+    else:
+        raise InputError(f"unknown shipped network {which!r} (general | clean)")
+
+
+def load_shipped(which: Literal["general", "clean"] = "general") -> E2VModel:
+    """A FireNet trained in this project (``asyncevgs/e2v/weights/``, see ``shipped_path``)."""
+    path = shipped_path(which)
+    if not path.is_file():
+        raise InputError("the shipped E2V weights are missing from this installation; use --method hpf or --checkpoint", path)
+    return load_checkpoint(path)
+
+
+def average_checkpoints(paths: list[str | Path]) -> E2VModel:
+    """Uniform average of the weights of checkpoints of one architecture and config (a "model soup":
+    runs fine-tuned from one starting point stay in one basin, and the mean of their weights is
+    usually better than each). Raises InputError when they do not match."""
+    if len(paths) < 2:
+        raise InputError(f"averaging needs at least two checkpoints, got {len(paths)}")
+    models = [load_checkpoint(p) for p in paths]
+    first = models[0]
+    for p, m in zip(paths[1:], models[1:]):
+        if m.arch != first.arch or m.config_dict() != first.config_dict():
+            raise InputError(f"architecture or config differs from {paths[0]}'s: {m.arch} {m.config_dict()}", p)
+    sds = [m.state_dict() for m in models]
+    mean = {k: (sum(sd[k].double() for sd in sds) / len(sds)).to(v.dtype) for k, v in sds[0].items()}
+    first.load_state_dict(mean)
+    return first.eval()
 
 
 def save_checkpoint(path: str | Path, model: E2VModel, meta: dict[str, Any] | None = None) -> None:

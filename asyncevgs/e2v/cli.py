@@ -1,4 +1,4 @@
-"""``asyncevgs e2v``: events to grayscale frames (``run``) and training our own network (``train``)."""
+"""``asyncevgs e2v``: events to grayscale frames (``run``), training our own network (``train``), averaging weights (``average``)."""
 
 from __future__ import annotations
 
@@ -21,6 +21,8 @@ class Run:
     out: Path  # output folder (PNG frames + frames.json); never the input folder
     method: Literal["learned", "hpf", "checkpoint"] = "learned"  # shipped network | high-pass filter | --checkpoint
     checkpoint: Path | None = None  # E2VID / FireNet checkpoint for --method checkpoint
+    network: Literal["auto", "general", "clean"] = "auto"  # --method learned: auto lets the noise gate pick per stream (clean network below a spread ratio of 2.0, else general); clean: only for noise-free (simulated) events
+    clean_flips: bool = True  # the clean network as a 4-way mirror ensemble (sharper, 4x its time); --no-clean-flips runs it once
     num_frames: int | None = None  # frames to write (default: as many as RGB frames in a scene, else every window)
     window_us: int | None = None  # fixed-duration windows instead of 0.35 W H events
     events_per_window: int | None = None  # count windows of this many events (default 0.35 W H)
@@ -38,12 +40,13 @@ class Run:
             self.input,
             self.out,
             E2VRunConfig(
-                method=self.method, checkpoint=self.checkpoint, num_frames=self.num_frames, window_us=self.window_us,
+                method=self.method, checkpoint=self.checkpoint, network=self.network, clean_flips=self.clean_flips, num_frames=self.num_frames, window_us=self.window_us,
                 events_per_window=self.events_per_window, width=self.width, height=self.height, preprocess=self.preprocess,
                 hpf_cutoff_hz=self.hpf_cutoff_hz, threads=self.threads,
             ),
         )  # fmt: skip
-        print(f"wrote {summary['num_frames']} frames to {self.out} ({summary['frames_per_second']:.1f} frames/s, {summary['windows']} windows)")
+        net = f", {summary['network']} network" if summary["network"] else ""
+        print(f"wrote {summary['num_frames']} frames to {self.out} ({summary['frames_per_second']:.1f} frames/s, {summary['windows']} windows{net})")
         return 0
 
 
@@ -52,7 +55,7 @@ class Train:
     """Train an E2V network on simulated sequences; writes model.pt + train_log.json into --out."""
 
     out: Path  # output folder
-    preset: Literal["firenet-cpu", "firenet-hpf-cpu", "firenet-hpf-long-cpu", "firenet-skip-cpu", "firenet-3d-cpu", "firenet-3d-skip-cpu", "e2vid8-3d-cpu", "smoke", "smoke-hpf", "smoke-skip", "smoke-3d"] = "firenet-3d-cpu"  # recipe; the default is the shipped weights' (see asyncevgs/e2v/weights/MODEL_CARD.md)
+    preset: Literal["firenet-cpu", "firenet-hpf-cpu", "firenet-hpf-long-cpu", "firenet-skip-cpu", "firenet-3d-cpu", "firenet-3d-skip-cpu", "e2vid8-3d-cpu", "firenet-3d-clean-a-cpu", "firenet-3d-clean-b-cpu", "firenet-3d-clean-c-cpu", "firenet-3d-clean-d-cpu", "smoke", "smoke-hpf", "smoke-skip", "smoke-3d"] = "firenet-3d-cpu"  # recipe; the default is the shipped weights' (see asyncevgs/e2v/weights/MODEL_CARD.md)
     iterations: int | None = None  # override the preset's optimiser steps (changes the schedule)
     stop_after: int | None = None  # stop after this many steps of the schedule (same weights as the full run there)
     seed: int = 0  # data, initialisation and batch order
@@ -74,4 +77,26 @@ class Train:
         return 0
 
 
-COMMAND = Annotated[Run, tyro.conf.subcommand("run")] | Annotated[Train, tyro.conf.subcommand("train")]
+@dataclass
+class Average:
+    """Average the weights of E2V checkpoints of one architecture (runs fine-tuned from one start) into --out."""
+
+    inputs: tyro.conf.Positional[tuple[Path, ...]]  # two or more checkpoints (same architecture and config)
+    out: Path  # checkpoint file to write (atomically); records the inputs' sha256
+    seed: int = 0  # no randomness is used; kept for the uniform interface
+
+    def run(self) -> int:
+        import hashlib
+
+        from asyncevgs.e2v.checkpoint import average_checkpoints, save_checkpoint
+
+        model = average_checkpoints(list(self.inputs))
+        meta = {"average_of": [{"file": p.name, "sha256": hashlib.sha256(p.read_bytes()).hexdigest()} for p in self.inputs]}
+        save_checkpoint(self.out, model, meta)
+        print(f"wrote the mean of {len(self.inputs)} checkpoints to {self.out}")
+        return 0
+
+
+COMMAND = (
+    Annotated[Run, tyro.conf.subcommand("run")] | Annotated[Train, tyro.conf.subcommand("train")] | Annotated[Average, tyro.conf.subcommand("average")]
+)

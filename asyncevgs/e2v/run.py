@@ -24,7 +24,9 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from asyncevgs.e2v.checkpoint import SHIPPED_WEIGHTS, load_checkpoint, load_shipped
+from asyncevgs.e2v.checkpoint import load_checkpoint, load_shipped, shipped_path
+from asyncevgs.e2v.ensemble import FlipEnsemble
+from asyncevgs.e2v.gate import GateConfig, GateResult, gate_stream
 from asyncevgs.e2v.hpf import HighPassFilter
 from asyncevgs.e2v.preprocess import PreprocessConfig, preprocess_frames
 from asyncevgs.e2v.inputs import model_input_for
@@ -33,6 +35,7 @@ from asyncevgs.errors import InputError
 from asyncevgs.fileio import write_image, write_json
 
 Method = Literal["learned", "hpf", "checkpoint"]
+Network = Literal["auto", "general", "clean"]
 
 
 @dataclass
@@ -41,6 +44,9 @@ class E2VRunConfig:
 
     method: Method = "learned"  # learned: shipped weights; hpf: high-pass filter; checkpoint: --checkpoint
     checkpoint: Path | None = None  # E2VID / FireNet checkpoint file (method "checkpoint")
+    network: Network = "auto"  # method "learned": shipped network; auto: the noise gate picks general or clean per stream
+    gate: GateConfig = field(default_factory=GateConfig)  # noise gate settings (network "auto")
+    clean_flips: bool = True  # the clean network runs as a 4-way mirror ensemble (ensemble.py): sharper, 4x its time
     num_frames: int | None = None  # frames to write; None: scene's RGB count, or every window for a file
     window_us: int | None = None  # duration windows of this length (else count windows)
     events_per_window: int | None = None  # count windows of this size (default 0.35 W H, smaller if needed for num_frames)
@@ -85,9 +91,10 @@ def _scan(reader: Any) -> tuple[int, int, int]:
     return n, int(t_first), int(t_last)
 
 
-def _model_for(cfg: E2VRunConfig) -> torch.nn.Module:
+def _model_for(cfg: E2VRunConfig, which: Literal["general", "clean"]) -> torch.nn.Module:
     if cfg.method == "learned":
-        return load_shipped()
+        model = load_shipped(which)
+        return FlipEnsemble(model) if which == "clean" and cfg.clean_flips else model
     if cfg.method == "checkpoint":
         if cfg.checkpoint is None:
             raise InputError("--method checkpoint needs --checkpoint PATH")
@@ -95,11 +102,29 @@ def _model_for(cfg: E2VRunConfig) -> torch.nn.Module:
     raise InputError(f"no model for method {cfg.method!r}")
 
 
+def _pick_network(cfg: E2VRunConfig, reader: Any, W: int, H: int) -> tuple[Literal["general", "clean"], GateResult | None]:
+    """Shipped network of a learned run and the gate's verdict (None when not gated)."""
+    if cfg.network == "general" or cfg.network == "clean":
+        return cfg.network, None
+    elif cfg.network == "auto":
+        if cfg.method != "learned":
+            return "general", None
+        if not shipped_path("clean").is_file():  # an installation without the clean network: never gate
+            return "general", None
+        g = gate_stream(reader.chunks(), W, H, cfg.gate)  # reads the first gate.span_us of the stream once more
+        return g.choice, g
+    else:
+        raise InputError(f"unknown network {cfg.network!r} (auto | general | clean)")
+
+
 def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | None = None) -> dict[str, Any]:
     """Reconstruct frames from ``input_path`` (scene folder or event file) into ``out_dir``.
 
     Returns a summary: num_frames, windows, frames_per_second (windows reconstructed per second of
-    wall time, reading included), seconds, method, width, height."""
+    wall time, reading included), seconds, method, network (learned: the shipped network used), width, height.
+    With ``method="learned"`` and ``network="auto"`` the noise gate (``gate.py``) reads the stream's
+    first second once more and picks the general or the clean network; ``frames.json`` says which
+    (``weights``, ``noise_gate``)."""
     from asyncevgs.events import open_events
     from tqdm import tqdm
 
@@ -126,7 +151,8 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         if reader.width is None or reader.height is None:
             raise InputError("the sensor size is unknown: give --width and --height", ev_path)
         W, H = int(reader.width), int(reader.height)
-        model = None if cfg.method == "hpf" else _model_for(cfg)
+        which, gate = _pick_network(cfg, reader, W, H)
+        model = None if cfg.method == "hpf" else _model_for(cfg, which)
         n_total = t_first = t_last = None
         if num_frames is not None or cfg.window_us is None:
             n_total, t_first, t_last = _scan(reader)
@@ -181,7 +207,9 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
     seconds = time.perf_counter() - t_start
     meta: dict[str, Any] = {
         "method": cfg.method,
-        "weights": str(SHIPPED_WEIGHTS.name) if cfg.method == "learned" else (str(cfg.checkpoint) if cfg.checkpoint else None),
+        "weights": shipped_path(which).name if cfg.method == "learned" else (str(cfg.checkpoint) if cfg.checkpoint else None),
+        "noise_gate": None if gate is None else {**dataclasses.asdict(gate), "threshold": cfg.gate.threshold},
+        "ensemble": "flips" if isinstance(model, FlipEnsemble) else None,
         "events": str(ev_path),
         "width": W,
         "height": H,
@@ -197,6 +225,7 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         "frames_per_second": (k + 1) / max(seconds_recon, 1e-9),
         "seconds": seconds,
         "method": cfg.method,
+        "network": which if cfg.method == "learned" else None,
         "width": W,
         "height": H,
     }

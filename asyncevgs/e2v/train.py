@@ -4,7 +4,8 @@ Recipe (presets ``firenet-cpu``: plain FireNet; ``firenet-hpf-cpu``: FireNet wit
 input channels; ``firenet-hpf-long-cpu``: ``firenet-hpf-cpu`` followed by a second stage on a larger
 pool with long hpf histories; ``firenet-skip-cpu``: the residual FireNet (``hpf_skip``) on long
 sequences trained in chunks; ``firenet-3d-cpu``: ``firenet-hpf-cpu`` fine-tuned on 3D-simulator scenes,
-``data3d.py``; see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
+``data3d.py``; ``firenet-3d-clean-{a,b,c,d}-cpu``: its weights fine-tuned on clean scenes only, the
+clean network's stages; see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
 sequences of 16 count-windows each (``data.py``: still pictures and procedural textures, random smooth
 affine motion, C ~ N(0.18, 0.03), half clean / half v2e-noisy), random flips and 90-degree turns,
 FireNet (38k parameters, sigmoid output), Adam with cosine decay, back-propagation through the whole
@@ -128,6 +129,29 @@ PRESETS: dict[str, TrainConfig] = {
     "e2vid8-3d-cpu": TrainConfig(
         arch="E2VIDRecurrent", base_channels=8, norm=None, data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256),
         train_scenes=48, val_scenes=4, iterations=1200, batch=4, chunk=16, lr=1e-3, warmup=30, val_every=300,
+    ),
+    # round 6 (issue 4, the shipped clean network, weights/firenet_asyncevgs_clean.pt): the round-4 weights
+    # fine-tuned on the clean clutter scenes only (the even seeds as in round 4, the odd ones simulated
+    # clean): stage a 1200 steps at lr 3e-4, stage b 1200 more at 2e-4; from b two runs, c on 96 scenes
+    # (a 4000-step schedule at 2e-4, taken after 2000: --stop-after 2000) and d on the 48 (a 2000-step
+    # schedule at 1.5e-4, taken after 1000: --stop-after 1000); the shipped file is the mean of their
+    # weights (e2v average). Sharper on noise-free streams,
+    # poor on noisy ones: e2v run picks it per stream with the noise gate (gate.py)
+    "firenet-3d-clean-a-cpu": TrainConfig(
+        data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256, noise="clean"), train_scenes=48, val_scenes=4,
+        iterations=1200, batch=4, chunk=16, lr=3e-4, warmup=0, val_every=400, init="firenet-3d-cpu",
+    ),
+    "firenet-3d-clean-b-cpu": TrainConfig(
+        data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256, noise="clean"), train_scenes=48, val_scenes=4,
+        iterations=1200, batch=4, chunk=16, lr=2e-4, warmup=0, val_every=600, init="firenet-3d-clean-a-cpu",
+    ),
+    "firenet-3d-clean-c-cpu": TrainConfig(
+        data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256, noise="clean"), train_scenes=96, val_scenes=4,
+        iterations=4000, batch=4, chunk=16, lr=2e-4, warmup=0, val_every=1000, init="firenet-3d-clean-b-cpu",
+    ),
+    "firenet-3d-clean-d-cpu": TrainConfig(
+        data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256, noise="clean"), train_scenes=48, val_scenes=4,
+        iterations=2000, batch=4, chunk=16, lr=1.5e-4, warmup=0, val_every=1000, init="firenet-3d-clean-b-cpu",
     ),
     "smoke": TrainConfig(
         train_sequences=4, val_sequences=2, data=SequenceConfig(width=32, height=32, num_windows=5), iterations=3, batch=2, val_every=2, warmup=1,
@@ -317,7 +341,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
             from dataclasses import replace
 
             t = time.time()
-            train(replace(PRESETS[cfg.init], seed=cfg.seed, threads=cfg.threads), Path(out_dir) / "init", progress)
+            train(replace(PRESETS[cfg.init], seed=cfg.seed, threads=cfg.threads), Path(out_dir) / "init", progress,
+                  scene_cache=scene_cache if PRESETS[cfg.init].scenes is not None else None)  # fmt: skip
             init_checkpoint = Path(out_dir) / "init" / "model.pt"
             init_info = {"preset": cfg.init, "trained_here": True, "seconds": time.time() - t}
         else:

@@ -219,3 +219,26 @@ def test_firenet_hpf_skip_starts_as_the_slow_filter(tmp_path: Path) -> None:
 def test_firenet_hpf_skip_needs_hpf_inputs() -> None:
     with pytest.raises(InputError, match="hpf_skip needs hpf_inputs"):
         FireNetConfig(hpf_skip=True)
+
+
+def test_average_checkpoints_cli(tmp_path) -> None:
+    """``e2v average``: the parameter-wise mean of two checkpoints; mismatched ones are refused."""
+    from asyncevgs.cli import main
+
+    cfg = FireNetConfig(final_activation="sigmoid", hpf_inputs=(1.0, 10.0))
+    paths = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        paths.append(tmp_path / f"m{seed}.pt")
+        save_checkpoint(paths[-1], FireNet(cfg))
+    out = tmp_path / "mean.pt"
+    assert main(["e2v", "average", str(paths[0]), str(paths[1]), "--out", str(out)]) == 0
+    a, b, m = (load_checkpoint(p).state_dict() for p in (*paths, out))
+    for k in a:
+        torch.testing.assert_close(m[k], (a[k] + b[k]) / 2)
+    k = next(iter(a))
+    assert not torch.equal(a[k], b[k])  # two different inputs: the mean is neither
+    save_checkpoint(tmp_path / "other.pt", FireNet(FireNetConfig()))
+    assert main(["e2v", "average", str(paths[0]), str(tmp_path / "other.pt"), "--out", str(tmp_path / "x.pt")]) == 1
+    assert main(["e2v", "average", str(paths[0]), "--out", str(tmp_path / "y.pt")]) == 1
+    assert not (tmp_path / "x.pt").exists() and not (tmp_path / "y.pt").exists()

@@ -1,10 +1,10 @@
-"""The shipped weights load and beat raw event integration on held-out noisy sequences."""
+"""The shipped networks load and beat raw event integration on held-out sequences (general: noisy, clean: clean)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from asyncevgs.e2v.checkpoint import SHIPPED_WEIGHTS, load_shipped
+from asyncevgs.e2v.checkpoint import SHIPPED_CLEAN_WEIGHTS, SHIPPED_WEIGHTS, load_shipped
 from asyncevgs.e2v.data import SequenceConfig, make_sequence
 from asyncevgs.e2v.evaluate import reconstruct_hpf, reconstruct_learned, score
 from asyncevgs.e2v.models import FireNet
@@ -22,3 +22,27 @@ def test_shipped_weights_beat_raw_integration_under_noise() -> None:
         learned.append(score(reconstruct_learned(model, q.events, 48, 48, q.t_end_us, n), q.gt, 2)["ssim"])
         raw.append(score(reconstruct_hpf(q.events, 48, 48, q.t_end_us, 0.0, q.threshold), q.gt, 2)["ssim"])
     assert np.mean(learned) > np.mean(raw) + 0.03
+
+
+
+def test_shipped_clean_network_is_picked_for_and_sharper_on_a_clean_3d_scene(tmp_path) -> None:
+    """A clean ``room`` scene (a preset neither network trained on, seed 7100, 64x36, 0.6 s): the gate
+    picks the clean network, which beats the general one and the 1 Hz filter there."""
+    from asyncevgs.cli import main
+    from asyncevgs.e2v.data3d import load_scene_stream
+    from asyncevgs.e2v.gate import gate_events
+
+    assert SHIPPED_CLEAN_WEIGHTS.stat().st_size < 3_000_000
+    root = tmp_path / "room"
+    args = ["simulate", "--preset", "room", "--width", "64", "--height", "36", "--duration", "0.6", "--seed", "7100", "--noise", "clean"]
+    assert main([*args, "--out", str(root), "--quiet"]) == 0
+    s = load_scene_stream(root)
+    assert gate_events(s.events, s.width, s.height).choice == "clean"
+    n = int(round(0.35 * s.width * s.height))
+    ssim = {}
+    for which in ("general", "clean"):
+        model = load_shipped(which)
+        assert isinstance(model, FireNet) and not model.training
+        ssim[which] = score(reconstruct_learned(model, s.events, s.width, s.height, s.times_us, n), s.gt, 20)["ssim"]
+    hpf = score(reconstruct_hpf(s.events, s.width, s.height, s.times_us, 1.0, s.threshold), s.gt, 20)["ssim"]
+    assert ssim["clean"] > ssim["general"] + 0.03 and ssim["clean"] > hpf + 0.02
