@@ -91,6 +91,14 @@ class TrainConfig:
 _TRUNK = ("head", "G1", "R1", "G2", "R2")  # FireNet layers below the output
 VAL_SCENE_SEED = 900_000  # first seed of the 3D validation scenes (training scenes use seed * 100000 + i, seed < 9)
 
+def _clean_stage(train_scenes: int, iterations: int, lr: float, val_every: int, init: str) -> TrainConfig:
+    """A stage of the clean network's recipe: firenet-3d-cpu's setup on clean clutter scenes only."""
+    return TrainConfig(
+        data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256, noise="clean"), train_scenes=train_scenes, val_scenes=4,
+        iterations=iterations, batch=4, chunk=16, lr=lr, warmup=0, val_every=val_every, init=init,
+    )
+
+
 PRESETS: dict[str, TrainConfig] = {
     "firenet-cpu": TrainConfig(),  # plain FireNet (voxel grid only), ~35 min on one CPU core
     "firenet-hpf-cpu": TrainConfig(data=SequenceConfig(hpf_inputs=(1.0, 10.0)), iterations=700),  # + 2 hpf input channels
@@ -137,22 +145,10 @@ PRESETS: dict[str, TrainConfig] = {
     # schedule at 1.5e-4, taken after 1000: --stop-after 1000); the shipped file is the mean of their
     # weights (e2v average). Sharper on noise-free streams,
     # poor on noisy ones: e2v run picks it per stream with the noise gate (gate.py)
-    "firenet-3d-clean-a-cpu": TrainConfig(
-        data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256, noise="clean"), train_scenes=48, val_scenes=4,
-        iterations=1200, batch=4, chunk=16, lr=3e-4, warmup=0, val_every=400, init="firenet-3d-cpu",
-    ),
-    "firenet-3d-clean-b-cpu": TrainConfig(
-        data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256, noise="clean"), train_scenes=48, val_scenes=4,
-        iterations=1200, batch=4, chunk=16, lr=2e-4, warmup=0, val_every=600, init="firenet-3d-clean-a-cpu",
-    ),
-    "firenet-3d-clean-c-cpu": TrainConfig(
-        data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256, noise="clean"), train_scenes=96, val_scenes=4,
-        iterations=4000, batch=4, chunk=16, lr=2e-4, warmup=0, val_every=1000, init="firenet-3d-clean-b-cpu",
-    ),
-    "firenet-3d-clean-d-cpu": TrainConfig(
-        data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256, noise="clean"), train_scenes=48, val_scenes=4,
-        iterations=2000, batch=4, chunk=16, lr=1.5e-4, warmup=0, val_every=1000, init="firenet-3d-clean-b-cpu",
-    ),
+    "firenet-3d-clean-a-cpu": _clean_stage(48, 1200, 3e-4, 400, "firenet-3d-cpu"),
+    "firenet-3d-clean-b-cpu": _clean_stage(48, 1200, 2e-4, 600, "firenet-3d-clean-a-cpu"),
+    "firenet-3d-clean-c-cpu": _clean_stage(96, 4000, 2e-4, 1000, "firenet-3d-clean-b-cpu"),
+    "firenet-3d-clean-d-cpu": _clean_stage(48, 2000, 1.5e-4, 1000, "firenet-3d-clean-b-cpu"),
     "smoke": TrainConfig(
         train_sequences=4, val_sequences=2, data=SequenceConfig(width=32, height=32, num_windows=5), iterations=3, batch=2, val_every=2, warmup=1,
         loss=LossConfig(burn_in=1),
