@@ -25,8 +25,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
-from asyncevgs.e2v.data3d import SceneSetConfig, load_scene_stream, scene_key, scene_noise, simulate_scene  # noqa: E402
+from asyncevgs.e2v.data3d import SceneSetConfig, cached_scene, load_scene_stream, scene_noise  # noqa: E402
 from asyncevgs.e2v.gate import GateConfig, gate_events, gate_stream  # noqa: E402
+from asyncevgs.events.base import Events  # noqa: E402
 
 RESULTS = REPO / "bench" / "results"
 
@@ -40,10 +41,11 @@ class Args:
     name: str = "e2v_gate"  # results file: bench/results/NAME.json
 
 
-def _ratio_rows(streams: list[tuple[str, str, object, int, int]], cfg: GateConfig) -> list[dict]:
+def _ratio_rows(streams: list[tuple[str, str, Events, int, int]], cfg: GateConfig) -> list[dict]:
+    """(name, noise preset, events, width, height) per stream -> its gate row."""
     rows = []
     for name, noise, ev, w, h in streams:
-        g = gate_events(ev, w, h, cfg)  # type: ignore[arg-type]
+        g = gate_events(ev, w, h, cfg)
         rows.append({"name": name, "noise": noise, "ratio": g.spread_ratio, "samples": g.samples, "choice": g.choice})
     return rows
 
@@ -63,11 +65,7 @@ def main(args: Args) -> int:
     sc = SceneSetConfig()  # the shipped round-4 scene settings (noise mixed: even seeds clean)
     train = []
     for sd in range(args.train_scenes):
-        root = args.scene_cache / scene_key(sd, sc)
-        if not (root / "gt" / "cameras.json").exists():
-            print(f"simulating training scene {sd} into {root}", file=sys.stderr, flush=True)
-            simulate_scene(sd, sc, root)
-        s = load_scene_stream(root)
+        s = load_scene_stream(cached_scene(sd, sc, args.scene_cache))
         train.append((f"clutter_{sd}", scene_noise(sd, sc), s.events, s.width, s.height))
     rows = _ratio_rows(train, base)
     clean = max(r["ratio"] for r in rows if r["noise"] == "clean")
@@ -104,10 +102,12 @@ def main(args: Args) -> int:
         report["real"] = real
     report["seconds"] = round(time.time() - t0, 1)
     (RESULTS / f"{args.name}.json").write_text(json.dumps(report, indent=2) + "\n")
+    def fmt(x: float | None) -> str:
+        return f"{x:.3f}" if x is not None else "-"
+
     print(f"\n{'set':<12} {'noise':<10} {'n':>3} {'ratio min':>9} {'max':>7} {'-> clean':>8} {'undecided':>9}")
     for key in ("train", "scenes3d", "tiny", "generator"):
         for noise, v in report.get(key, {}).get("summary", {}).items():
-            fmt = lambda x: f"{x:.3f}" if x is not None else "-"  # noqa: E731
             print(f"{key:<12} {noise:<10} {v['n']:>3} {fmt(v['min']):>9} {fmt(v['max']):>7} {v['chose_clean']:>8} {v['undecided']:>9}")
     for r in report.get("real", []):
         print(f"real {r['name']:<40} ratio {r['ratio']} ({r['samples']} samples) -> {r['choice']}")

@@ -143,12 +143,17 @@ def scene_key(seed: int, cfg: SceneSetConfig) -> str:
     return f"{cfg.preset}_{seed}_{scene_noise(seed, cfg)}_{digest}"
 
 
+def cached_scene(seed: int, cfg: SceneSetConfig, cache_dir: str | Path, threads: int = 0) -> Path:
+    """Folder of scene ``seed`` in ``cache_dir`` (:func:`scene_key`), simulated there first if missing."""
+    root = Path(cache_dir) / scene_key(seed, cfg)
+    if not (root / "gt" / "cameras.json").exists():
+        simulate_scene(seed, cfg, root, threads)
+    return root
+
+
 def _scene_one(seed: int, cfg: SceneSetConfig, inputs: tuple[int, tuple[float, ...]], cache_dir: str | None, threads: int) -> tuple[np.ndarray, np.ndarray]:
     if cache_dir is not None:
-        root = Path(cache_dir) / scene_key(seed, cfg)
-        if not (root / "gt" / "cameras.json").exists():
-            simulate_scene(seed, cfg, root, threads)
-        return stream_sequences(load_scene_stream(root), *inputs, cfg.seq_windows)
+        return stream_sequences(load_scene_stream(cached_scene(seed, cfg, cache_dir, threads)), *inputs, cfg.seq_windows)
     with tempfile.TemporaryDirectory(prefix="asyncevgs_e2v_scene_") as tmp:
         return stream_sequences(load_scene_stream(simulate_scene(seed, cfg, Path(tmp) / "scene", threads)), *inputs, cfg.seq_windows)
 

@@ -1,4 +1,5 @@
-"""The shipped networks load and beat raw event integration on held-out sequences (general: noisy, clean: clean)."""
+"""The shipped networks: the general one beats raw event integration on held-out noisy sequences; the
+clean one is picked for a clean 3D scene and beats the general one and the filter there."""
 
 from __future__ import annotations
 
@@ -22,7 +23,6 @@ def test_shipped_weights_beat_raw_integration_under_noise() -> None:
         learned.append(score(reconstruct_learned(model, q.events, 48, 48, q.t_end_us, n), q.gt, 2)["ssim"])
         raw.append(score(reconstruct_hpf(q.events, 48, 48, q.t_end_us, 0.0, q.threshold), q.gt, 2)["ssim"])
     assert np.mean(learned) > np.mean(raw) + 0.03
-
 
 
 def test_shipped_clean_network_is_picked_for_and_sharper_on_a_clean_3d_scene(tmp_path) -> None:
