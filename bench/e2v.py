@@ -2,7 +2,10 @@
 
     .venv/bin/python bench/e2v.py [--quick] [--weights PATH] [--seed 0]
 
-Writes bench/results/e2v.json, bench/results/e2v_real_contact.png and prints tables.
+Writes bench/results/e2v.json, bench/results/e2v_real_contact.png and prints tables. "learned" is
+what ``e2v run --method learned`` does: the noise gate picks the general or the clean network per
+stream; the clean one runs as a mirror ensemble with the 0.5 Hz filter fused in (``fusion.py``; the
+per-stream rows keep the general network's and the unblended clean scores too).
 
 1. Held-out generator sequences (``asyncevgs.e2v.data``, held-out pictures / texture seeds, not seen in
    training), clean and realistic (v2e noisy) presets.
@@ -42,6 +45,7 @@ sys.path.insert(0, str(REPO))
 
 from asyncevgs.e2v.checkpoint import SHIPPED_CLEAN_WEIGHTS, SHIPPED_WEIGHTS, load_checkpoint  # noqa: E402
 from asyncevgs.e2v.ensemble import FlipEnsemble  # noqa: E402
+from asyncevgs.e2v.fusion import FusionConfig, fuse  # noqa: E402
 from asyncevgs.e2v.gate import GateConfig, gate_events  # noqa: E402
 from asyncevgs.e2v.data import SequenceConfig, make_sequence  # noqa: E402
 from asyncevgs.e2v.evaluate import reconstruct_hpf, reconstruct_learned, score  # noqa: E402
@@ -63,6 +67,7 @@ class Args:
     clean_weights: Path = SHIPPED_CLEAN_WEIGHTS  # the clean network that the noise gate picks for clean streams
     gate: bool = True  # learned = the gated pair (as ``e2v run --method learned``); --no-gate: --weights alone
     clean_flips: bool = True  # the clean network as a 4-way mirror ensemble (as ``e2v run``)
+    clean_fusion: float = 0.3  # largest share of the 0.5 Hz filter image blended into the clean network's frames (as ``e2v run``); 0: none
     seed: int = 0  # first held-out sequence / scene seed
     threads: int = 2  # torch threads
     skip: int = 2  # frames left out of the scores at the start of each sequence
@@ -126,12 +131,14 @@ def structure_ssim(out: np.ndarray, gt_linear: np.ndarray, skip: int) -> float:
 
 
 def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int, extra_skips: tuple[int, ...] = (), baselines: bool = True,
-                     clean_model: torch.nn.Module | None = None) -> dict:  # fmt: skip
+                     clean_model: torch.nn.Module | None = None, fusion: FusionConfig | None = None) -> dict:  # fmt: skip
     """streams: dicts with events, width, height, times, gt [K, H, W] linear, C, n_per (and a name).
     Scores frames ``skip:``; ``extra_skips`` are scored from the same outputs too (``at_skip``).
     ``baselines=False`` scores the model only (no hpf sweep, no raw integration: the costly part).
     ``clean_model``: learned is the gated pair: the noise gate (``gate.py``, default settings) picks
-    it or ``model`` per stream; where it picks the clean one, ``model``'s score is kept too (``gate``)."""
+    it or ``model`` per stream; where it picks the clean one, ``model``'s score is kept too (``gate``).
+    ``fusion`` (weight > 0): the clean network's frames are blended with the filter (``fusion.py``, the
+    filter at the stream's threshold, as ``e2v run`` on a scene folder); the unblended score is kept too."""
     skips = (skip, *extra_skips)
     cutoffs = CUTOFFS_HZ if baselines else ()
     rows: dict = {sk: {"learned": [], "hpf": {str(c): [] for c in cutoffs}, "struct_learned": [], "struct_hpf": {str(c): [] for c in cutoffs}} for sk in skips}
@@ -146,6 +153,10 @@ def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int, ext
                 row["general_ssim"] = score(reconstruct_learned(model, s["events"], s["width"], s["height"], s["times"], s["n_per"]), s["gt"], skip)["ssim"]
             gate_rows.append(row)
         out = reconstruct_learned(net, s["events"], s["width"], s["height"], s["times"], s["n_per"])
+        if net is clean_model and fusion is not None and fusion.weight > 0:
+            gate_rows[-1]["clean_unfused_ssim"] = score(out, s["gt"], skip)["ssim"]
+            c = fusion.contrast if fusion.contrast is not None else s["C"]
+            out = fuse(out, reconstruct_hpf(s["events"], s["width"], s["height"], s["times"], fusion.cutoff_hz, c), fusion.weight)
         hpf_out = {c: reconstruct_hpf(s["events"], s["width"], s["height"], s["times"], c, s["C"]) for c in cutoffs}
         for sk, res in rows.items():
             res["learned"].append(score(out, s["gt"], sk))
@@ -240,7 +251,7 @@ def scene3d_streams(noise: str, n_seeds: int, work: Path, regenerate: bool, firs
 def real_section(weights: Path, clean_weights: Path | None) -> dict:
     """Frames of the real recordings. With ``clean_weights`` the learned method is gated like
     ``e2v run --method learned`` (the gate's ratio and choice are kept in the rows; a stream gated to
-    the clean network would run here without its mirror ensemble: none of the recordings is)."""
+    the clean network would run here without its mirror ensemble and filter fusion: none of the recordings is)."""
     from PIL import Image
 
     from asyncevgs.e2v.run import E2VRunConfig, run_e2v
@@ -319,6 +330,8 @@ def main(args: Args) -> int:
         clean = load_checkpoint(args.clean_weights)
         if args.clean_flips:
             clean = FlipEnsemble(clean)
+    fusion = FusionConfig(weight=args.clean_fusion)
+    fusion.check()
     sections = set(args.sections.split(","))
     n_seq = 3 if args.quick else args.sequences
     n_scene = 1 if args.quick else args.scenes
@@ -326,17 +339,17 @@ def main(args: Args) -> int:
     t0 = time.time()
     for noise in ("clean", "realistic"):
         if "synth" in sections:
-            report[f"synth_{noise}"] = evaluate_streams(synth_streams(noise, n_seq, 1000 + args.seed), model, args.skip, clean_model=clean)
+            report[f"synth_{noise}"] = evaluate_streams(synth_streams(noise, n_seq, 1000 + args.seed), model, args.skip, clean_model=clean, fusion=fusion)
             print(f"[{time.time() - t0:.0f} s] held-out generator, {noise}: done", file=sys.stderr, flush=True)
         if "scenes" in sections:
             report[f"scenes_{noise}"] = evaluate_streams(scene_streams(noise, n_scene, 500 + args.seed, RESULTS / "e2v_scenes"), model, args.skip,
-                                                          clean_model=clean)  # fmt: skip
+                                                          clean_model=clean, fusion=fusion)  # fmt: skip
             print(f"[{time.time() - t0:.0f} s] 3D simulator tiny scenes, {noise}: done", file=sys.stderr, flush=True)
         if "scenes3d" in sections:
             streams, info = scene3d_streams(noise, 1 if args.quick else args.scene3d_seeds, RESULTS / "e2v_scenes3d", args.regenerate,
                                            args.scene3d_first_seed)
             skip3d = int(round(args.scene_skip_s * 100.0))  # GT frames are at 100 Hz
-            report[f"scenes3d_{noise}"] = evaluate_streams(streams, model, skip3d, extra_skips=(args.skip,), clean_model=clean)
+            report[f"scenes3d_{noise}"] = evaluate_streams(streams, model, skip3d, extra_skips=(args.skip,), clean_model=clean, fusion=fusion)
             report[f"scenes3d_{noise}"]["simulator"] = info
             report[f"scenes3d_{noise}"]["oracle_exact_log_hpf"] = oracle_scores(streams, skip3d)
             del streams
@@ -366,7 +379,8 @@ def main(args: Args) -> int:
             print(f"\n{key} per scene (SSIM learned / tuned hpf at {r['hpf_best_cutoff_hz']:g} Hz):")
             gates = r.get("gate") or [None] * len(r["streams"])
             for name, a, b, g in zip(r["streams"], r["learned_per_stream_ssim"], r["hpf_tuned_per_stream_ssim"], gates):
-                tag = "" if g is None else f"   gate: {g['choice']} ({g['spread_ratio']:.2f})" + (f", general network {g['general_ssim']:.4f}" if "general_ssim" in g else "")
+                tag = "" if g is None else f"   gate: {g['choice']} ({g['spread_ratio']:.2f})" + (f", general network {g['general_ssim']:.4f}" if "general_ssim" in g else "") + (
+                    f", clean unblended {g['clean_unfused_ssim']:.4f}" if "clean_unfused_ssim" in g else "")
                 print(f"  {name:<28} {a:.4f} / {b:.4f}{tag}")
     for key in ("synth_clean", "synth_realistic", "scenes_clean", "scenes_realistic", "scenes3d_clean", "scenes3d_realistic"):
         if "gate" in report.get(key, {}):

@@ -23,6 +23,7 @@ class Run:
     checkpoint: Path | None = None  # E2VID / FireNet checkpoint for --method checkpoint
     network: Literal["auto", "general", "clean"] = "auto"  # --method learned: auto lets the noise gate pick per stream (clean network below a spread ratio of 2.0, else general); clean: only for noise-free (simulated) events
     clean_flips: bool = True  # the clean network as a 4-way mirror ensemble (sharper, 4x its time); --no-clean-flips runs it once
+    clean_fusion: float = 0.3  # largest share of a 0.5 Hz high-pass filter image blended into the clean network's frames (weighted by their agreement; sharper textures); 0: none
     num_frames: int | None = None  # frames to write (default: as many as RGB frames in a scene, else every window)
     window_us: int | None = None  # fixed-duration windows instead of 0.35 W H events
     events_per_window: int | None = None  # count windows of this many events (default 0.35 W H)
@@ -34,18 +35,21 @@ class Run:
     seed: int = 0  # no randomness is used; kept for the uniform interface
 
     def run(self) -> int:
+        from asyncevgs.e2v.fusion import FusionConfig
         from asyncevgs.e2v.run import E2VRunConfig, run_e2v
 
         summary = run_e2v(
             self.input,
             self.out,
             E2VRunConfig(
-                method=self.method, checkpoint=self.checkpoint, network=self.network, clean_flips=self.clean_flips, num_frames=self.num_frames, window_us=self.window_us,
+                method=self.method, checkpoint=self.checkpoint, network=self.network, clean_flips=self.clean_flips,
+                clean_fusion=FusionConfig(weight=self.clean_fusion), num_frames=self.num_frames, window_us=self.window_us,
                 events_per_window=self.events_per_window, width=self.width, height=self.height, preprocess=self.preprocess,
                 hpf_cutoff_hz=self.hpf_cutoff_hz, threads=self.threads,
             ),
         )  # fmt: skip
         net = f", {summary['network']} network" if summary["network"] else ""
+        net += f" + {summary['fusion']['cutoff_hz']:g} Hz filter fused" if summary["fusion"] else ""
         print(f"wrote {summary['num_frames']} frames to {self.out} ({summary['frames_per_second']:.1f} frames/s, {summary['windows']} windows{net})")
         return 0
 

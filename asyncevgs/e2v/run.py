@@ -26,6 +26,7 @@ import torch
 
 from asyncevgs.e2v.checkpoint import load_checkpoint, load_shipped, shipped_path
 from asyncevgs.e2v.ensemble import FlipEnsemble
+from asyncevgs.e2v.fusion import FusionConfig, fuse
 from asyncevgs.e2v.gate import GateConfig, GateResult, gate_stream
 from asyncevgs.e2v.hpf import HighPassFilter
 from asyncevgs.e2v.preprocess import PreprocessConfig, preprocess_frames
@@ -47,6 +48,7 @@ class E2VRunConfig:
     network: Network = "auto"  # method "learned": shipped network; auto: the noise gate picks general or clean per stream
     gate: GateConfig = field(default_factory=GateConfig)  # noise gate settings (network "auto")
     clean_flips: bool = True  # the clean network runs as a 4-way mirror ensemble (ensemble.py): sharper, 4x its time
+    clean_fusion: FusionConfig = field(default_factory=FusionConfig)  # slow-filter share blended into the clean network's frames (fusion.py)
     num_frames: int | None = None  # frames to write; None: scene's RGB count, or every window for a file
     window_us: int | None = None  # duration windows of this length (else count windows)
     events_per_window: int | None = None  # count windows of this size (default 0.35 W H, smaller if needed for num_frames)
@@ -121,10 +123,12 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
     """Reconstruct frames from ``input_path`` (scene folder or event file) into ``out_dir``.
 
     Returns a summary: num_frames, windows, frames_per_second (windows reconstructed per second of
-    wall time, reading included), seconds, method, network (learned: the shipped network used), width, height.
+    wall time, reading included), seconds, method, network (learned: the shipped network used), fusion
+    (as in ``frames.json``), width, height.
     With ``method="learned"`` and ``network="auto"`` the noise gate (``gate.py``) reads the stream's
     first second once more and picks the general or the clean network; ``frames.json`` says which
-    (``weights``, ``noise_gate``)."""
+    (``weights``, ``noise_gate``). The clean network's frames get a slow high-pass filter image blended
+    in (``fusion.py``; ``frames.json``: ``fusion``, None when off)."""
     from asyncevgs.events import open_events
     from tqdm import tqdm
 
@@ -142,6 +146,7 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         raise InputError(f"--num-frames must be positive, got {cfg.num_frames}")
     if cfg.window_us is not None and cfg.events_per_window is not None:
         raise InputError("give --window-us or --events-per-window, not both")
+    cfg.clean_fusion.check()
     ev_path, w, h, default_frames, contrast = _resolve_input(inp, cfg)
     num_frames = cfg.num_frames if cfg.num_frames is not None else default_frames
     torch.set_num_threads(max(1, cfg.threads))
@@ -168,11 +173,15 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
             spec = WindowSpec("count", events_per_window=int(per))
             n_windows = math.ceil(n_total / int(per))
         keep = set(frame_schedule(n_windows, num_frames).tolist())
-        hpf = None
+        hpf = fusion = None
+        t_init = t_first if t_first is not None else 0
+        c_scene = contrast if contrast is not None else 0.2  # a filter's log step unless one is given
         if cfg.method == "hpf":
-            c = cfg.hpf_contrast if cfg.hpf_contrast is not None else (contrast if contrast is not None else 0.2)
-            hpf = HighPassFilter(W, H, cfg.hpf_cutoff_hz, c, t_init=t_first if t_first is not None else 0)
-        mk = model_input_for(model, W, H, t_first if t_first is not None else 0) if model is not None else None
+            hpf = HighPassFilter(W, H, cfg.hpf_cutoff_hz, cfg.hpf_contrast if cfg.hpf_contrast is not None else c_scene, t_init=t_init)
+        elif cfg.method == "learned" and which == "clean" and cfg.clean_fusion.weight > 0:
+            fc = cfg.clean_fusion
+            fusion = HighPassFilter(W, H, fc.cutoff_hz, fc.contrast if fc.contrast is not None else c_scene, t_init=t_init)
+        mk = model_input_for(model, W, H, t_init) if model is not None else None
         frames: list[np.ndarray] = []
         entries: list[dict[str, Any]] = []
         state = None
@@ -187,7 +196,14 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
                     img = np.clip(0.5 * hpf.display(t1), 0.0, 1.0) if k in keep else None
                 else:
                     pred, state = model(mk(win, t1), state)
-                    img = pred[0, 0].clamp(0, 1).numpy() if k in keep else None
+                    if fusion is not None:
+                        fusion.update(win)  # every window, written or not: the filter's state must follow the stream
+                    img = None
+                    if k in keep:
+                        img = pred[0, 0].numpy()
+                        if fusion is not None:
+                            img = fuse(img, fusion.display(t1), cfg.clean_fusion.weight)
+                        img = np.clip(img, 0.0, 1.0)
                 if img is not None:
                     frames.append(np.round(img * 65535).astype(np.uint16))  # compact until preprocessing
                     entries.append({"t_us": int(t1), "t0_us": int(t0), "t1_us": int(t1), "window": k, "num_events": len(win)})
@@ -210,6 +226,7 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         "weights": shipped_path(which).name if cfg.method == "learned" else (str(cfg.checkpoint) if cfg.checkpoint else None),
         "noise_gate": None if gate is None else {**dataclasses.asdict(gate), "threshold": cfg.gate.threshold},
         "ensemble": "flips" if isinstance(model, FlipEnsemble) else None,
+        "fusion": None if fusion is None else {"weight": cfg.clean_fusion.weight, "cutoff_hz": cfg.clean_fusion.cutoff_hz, "contrast": fusion.contrast},
         "events": str(ev_path),
         "width": W,
         "height": H,
@@ -226,6 +243,7 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         "seconds": seconds,
         "method": cfg.method,
         "network": which if cfg.method == "learned" else None,
+        "fusion": meta["fusion"],
         "width": W,
         "height": H,
     }

@@ -1,5 +1,6 @@
 """The shipped networks: the general one beats raw event integration on held-out noisy sequences; the
-clean one is picked for a clean 3D scene and beats the general one and the filter there."""
+clean one is picked for a clean 3D scene and beats the general one and the filter there, more so
+with the filter fused in."""
 
 from __future__ import annotations
 
@@ -27,7 +28,9 @@ def test_shipped_weights_beat_raw_integration_under_noise() -> None:
 
 def test_shipped_clean_network_is_picked_for_and_sharper_on_a_clean_3d_scene(tmp_path) -> None:
     """A clean ``room`` scene (a preset neither network trained on, seed 7100, 64x36, 0.6 s): the gate
-    picks the clean network, which beats the general one and the 1 Hz filter there."""
+    picks the clean network, which beats the general one and the 1 Hz filter there; blending in the
+    0.5 Hz filter (``fusion.py``, default weight) raises its score further."""
+    from asyncevgs.e2v.fusion import FusionConfig, fuse
     from asyncevgs.cli import main
     from asyncevgs.e2v.data3d import load_scene_stream
     from asyncevgs.e2v.gate import gate_events
@@ -39,10 +42,14 @@ def test_shipped_clean_network_is_picked_for_and_sharper_on_a_clean_3d_scene(tmp
     s = load_scene_stream(root)
     assert gate_events(s.events, s.width, s.height).choice == "clean"
     n = int(round(0.35 * s.width * s.height))
-    ssim = {}
+    ssim, out = {}, {}
     for which in ("general", "clean"):
         model = load_shipped(which)
         assert isinstance(model, FireNet) and not model.training
-        ssim[which] = score(reconstruct_learned(model, s.events, s.width, s.height, s.times_us, n), s.gt, 20)["ssim"]
+        out[which] = reconstruct_learned(model, s.events, s.width, s.height, s.times_us, n)
+        ssim[which] = score(out[which], s.gt, 20)["ssim"]
     hpf = score(reconstruct_hpf(s.events, s.width, s.height, s.times_us, 1.0, s.threshold), s.gt, 20)["ssim"]
     assert ssim["clean"] > ssim["general"] + 0.03 and ssim["clean"] > hpf + 0.02
+    fc = FusionConfig()
+    slow = reconstruct_hpf(s.events, s.width, s.height, s.times_us, fc.cutoff_hz, s.threshold)
+    assert score(fuse(out["clean"], slow, fc.weight), s.gt, 20)["ssim"] > ssim["clean"] + 0.004

@@ -1,0 +1,84 @@
+"""Filter fusion of the clean network: the brightness fit, the agreement weight, the blend, and its use in ``e2v run``."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from asyncevgs.e2v.fusion import FusionConfig, correlation, fit_to, fuse, fusion_weights
+from asyncevgs.errors import InputError, ShapeError
+
+
+def _frames(seed: int = 0, shape: tuple[int, ...] = (3, 12, 16)) -> np.ndarray:
+    return np.random.default_rng(seed).random(shape).astype(np.float32)
+
+
+def test_fit_to_ignores_the_sources_brightness_scale() -> None:
+    src, ref = _frames(0), _frames(1)
+    base = fit_to(src, ref)
+    np.testing.assert_allclose(fit_to(3.0 * src - 2.0, ref), base, atol=1e-9)
+    np.testing.assert_allclose(fit_to(-0.5 * src + 1.0, ref), base, atol=1e-9)  # a sign flip is fitted away too
+    np.testing.assert_allclose(base.mean(axis=(1, 2)), ref.mean(axis=(1, 2)), atol=1e-9)
+    np.testing.assert_allclose(fit_to(np.ones_like(src), ref), np.broadcast_to(ref.mean(axis=(1, 2), keepdims=True), ref.shape), atol=1e-9)
+
+
+def test_correlation_matches_numpy_and_is_zero_for_a_constant_frame() -> None:
+    a, b = _frames(2), _frames(3)
+    want = [np.corrcoef(x.ravel(), y.ravel())[0, 1] for x, y in zip(a, b)]
+    np.testing.assert_allclose(correlation(a, b), want, atol=1e-12)
+    assert correlation(a[0], np.zeros_like(a[0])) == 0.0
+
+
+def test_fuse_trusts_an_agreeing_filter_and_ignores_a_contrary_one() -> None:
+    net, other = _frames(4), _frames(5)
+    np.testing.assert_allclose(fuse(net, 2.0 * net + 0.1, 0.3), net, atol=1e-6)  # same picture: nothing changes
+    np.testing.assert_allclose(fuse(net, -net, 0.3), net, atol=1e-6)  # anti-correlated: weight 0
+    np.testing.assert_allclose(fuse(net, other, 0.0), net, atol=1e-6)
+    w = fusion_weights(net, other, 0.3)
+    assert w.shape == (3,) and np.all(w >= 0) and np.all(w <= 0.3)
+    mix = 0.8 * net + 0.2 * other
+    r = correlation(net, mix)
+    np.testing.assert_allclose(fusion_weights(net, mix, 0.3), 0.3 * r**2)
+    want = (1 - 0.3 * r[:, None, None] ** 2) * net + 0.3 * r[:, None, None] ** 2 * fit_to(mix, net)
+    np.testing.assert_allclose(fuse(net, mix, 0.3), want, atol=1e-6)
+
+
+def test_fusion_rejects_bad_settings_and_shapes() -> None:
+    with pytest.raises(InputError, match="weight"):
+        fuse(_frames(), _frames(1), 1.5)
+    with pytest.raises(ShapeError):
+        fuse(_frames(), _frames(1, (3, 12, 15)), 0.3)
+    with pytest.raises(ShapeError):
+        correlation(np.zeros(5), np.zeros(5))
+    for bad in (FusionConfig(weight=-0.1), FusionConfig(cutoff_hz=float("nan")), FusionConfig(contrast=0.0)):
+        with pytest.raises(InputError):
+            bad.check()
+
+
+def test_e2v_run_blends_the_filter_into_the_clean_network_only(tmp_path) -> None:
+    """``frames.json`` records the fusion for the clean network; ``--clean-fusion 0`` and the general
+    network write none, and the blend changes the frames."""
+    from asyncevgs.cli import main
+
+    root = tmp_path / "room"
+    args = ["simulate", "--preset", "room", "--width", "48", "--height", "27", "--duration", "0.3", "--seed", "7101", "--noise", "clean"]
+    assert main([*args, "--out", str(root), "--quiet"]) == 0
+    base = ["e2v", "run", str(root), "--no-preprocess"]
+    runs = {"fused": ["--network", "clean", "--no-clean-flips"], "plain": ["--network", "clean", "--no-clean-flips", "--clean-fusion", "0"],
+            "general": ["--network", "general"]}  # fmt: skip
+    frames = {}
+    for name, extra in runs.items():
+        assert main([*base, "--out", str(tmp_path / name), *extra]) == 0
+        frames[name] = json.loads((tmp_path / name / "frames.json").read_text())
+    assert frames["fused"]["fusion"] == {"weight": 0.3, "cutoff_hz": 0.5, "contrast": pytest.approx(frames["fused"]["fusion"]["contrast"])}
+    assert frames["fused"]["fusion"]["contrast"] > 0
+    assert frames["plain"]["fusion"] is None and frames["general"]["fusion"] is None
+    from PIL import Image
+
+    a = np.stack([np.asarray(Image.open(tmp_path / "fused" / e["file"]), np.float64) for e in frames["fused"]["frames"]])
+    b = np.stack([np.asarray(Image.open(tmp_path / "plain" / e["file"]), np.float64) for e in frames["plain"]["frames"]])
+    assert a.shape == b.shape and np.abs(a - b).mean() > 0.2
+    assert main([*base, "--out", str(tmp_path / "bad"), "--clean-fusion", "2"]) == 1
+    assert not (tmp_path / "bad").exists()
