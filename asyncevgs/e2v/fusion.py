@@ -41,30 +41,28 @@ class FusionConfig:
             raise InputError(f"fusion contrast must be > 0, got {self.contrast}")
 
 
+def _centred_pair(what: str, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two arrays [..., H, W] of one shape -> float64 [..., H * W] each, minus its per-frame mean."""
+    check_shape(what, a, ("...", "H", "W"))
+    if a.shape != b.shape:
+        raise ShapeError(f"{what} needs two arrays of one shape, got {a.shape} and {b.shape}")
+    x, y = (v.reshape(*v.shape[:-2], -1).astype(np.float64) for v in (a, b))
+    return x - x.mean(-1, keepdims=True), y - y.mean(-1, keepdims=True)
+
+
 def fit_to(src: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """Per-frame least-squares ``a * src + b`` closest to ``ref``; src, ref [..., H, W] -> float64, same shape.
 
     A constant ``src`` (a filter that has seen no events) maps to the mean of ``ref``."""
-    check_shape("src", src, ("...", "H", "W"))
-    if src.shape != ref.shape:
-        raise ShapeError(f"fit_to needs two arrays of one shape, got {src.shape} and {ref.shape}")
-    s = src.reshape(*src.shape[:-2], -1).astype(np.float64)
-    r = ref.reshape(*ref.shape[:-2], -1).astype(np.float64)
-    sc = s - s.mean(-1, keepdims=True)
-    rm = r.mean(-1, keepdims=True)
-    a = (sc * (r - rm)).mean(-1, keepdims=True) / ((sc * sc).mean(-1, keepdims=True) + 1e-12)
-    return (a * sc + rm).reshape(src.shape)
+    sc, rc = _centred_pair("fit_to", src, ref)
+    a = (sc * rc).mean(-1, keepdims=True) / ((sc * sc).mean(-1, keepdims=True) + 1e-12)
+    ref_mean = ref.reshape(sc.shape).astype(np.float64).mean(-1, keepdims=True)
+    return (a * sc + ref_mean).reshape(src.shape)
 
 
 def correlation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Pearson correlation of each frame pair; a, b [..., H, W] -> float64 [...] (0 where one is constant)."""
-    check_shape("a", a, ("...", "H", "W"))
-    if a.shape != b.shape:
-        raise ShapeError(f"correlation needs two arrays of one shape, got {a.shape} and {b.shape}")
-    x = a.reshape(*a.shape[:-2], -1).astype(np.float64)
-    y = b.reshape(*b.shape[:-2], -1).astype(np.float64)
-    x = x - x.mean(-1, keepdims=True)
-    y = y - y.mean(-1, keepdims=True)
+    x, y = _centred_pair("correlation", a, b)
     den = np.sqrt((x * x).sum(-1) * (y * y).sum(-1))
     return np.where(den > 0, (x * y).sum(-1) / np.maximum(den, 1e-300), 0.0)
 
