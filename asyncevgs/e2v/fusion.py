@@ -20,7 +20,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
+from asyncevgs.e2v.metrics import affine_fit
 from asyncevgs.errors import InputError, ShapeError, check_shape
 
 
@@ -41,28 +43,14 @@ class FusionConfig:
             raise InputError(f"fusion contrast must be > 0, got {self.contrast}")
 
 
-def _centred_pair(what: str, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two arrays [..., H, W] of one shape -> float64 [..., H * W] each, minus its per-frame mean."""
-    check_shape(what, a, ("...", "H", "W"))
-    if a.shape != b.shape:
-        raise ShapeError(f"{what} needs two arrays of one shape, got {a.shape} and {b.shape}")
-    x, y = (v.reshape(*v.shape[:-2], -1).astype(np.float64) for v in (a, b))
-    return x - x.mean(-1, keepdims=True), y - y.mean(-1, keepdims=True)
-
-
-def fit_to(src: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """Per-frame least-squares ``a * src + b`` closest to ``ref``; src, ref [..., H, W] -> float64, same shape.
-
-    A constant ``src`` (a filter that has seen no events) maps to the mean of ``ref``."""
-    sc, rc = _centred_pair("fit_to", src, ref)
-    a = (sc * rc).mean(-1, keepdims=True) / ((sc * sc).mean(-1, keepdims=True) + 1e-12)
-    ref_mean = ref.reshape(sc.shape).astype(np.float64).mean(-1, keepdims=True)
-    return (a * sc + ref_mean).reshape(src.shape)
-
-
 def correlation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Pearson correlation of each frame pair; a, b [..., H, W] -> float64 [...] (0 where one is constant)."""
-    x, y = _centred_pair("correlation", a, b)
+    check_shape("a", a, ("...", "H", "W"))
+    if a.shape != b.shape:
+        raise ShapeError(f"correlation needs two arrays of one shape, got {a.shape} and {b.shape}")
+    x, y = (v.reshape(*v.shape[:-2], -1).astype(np.float64) for v in (a, b))
+    x = x - x.mean(-1, keepdims=True)
+    y = y - y.mean(-1, keepdims=True)
     den = np.sqrt((x * x).sum(-1) * (y * y).sum(-1))
     return np.where(den > 0, (x * y).sum(-1) / np.maximum(den, 1e-300), 0.0)
 
@@ -76,6 +64,10 @@ def fusion_weights(net: np.ndarray, filt: np.ndarray, weight: float) -> np.ndarr
 
 def fuse(net: np.ndarray, filt: np.ndarray, weight: float) -> np.ndarray:
     """Blend of network frames and filter frames (any brightness scale), [..., H, W] -> float32 [..., H, W]
-    in the network's brightness: ``(1 - w) * net + w * fit_to(filt, net)``, ``w`` from :func:`fusion_weights`."""
+    in the network's brightness: ``(1 - w) * net + w * fit``, ``fit`` the filter frame's least-squares
+    affine map onto the network frame (``metrics.affine_fit``, the evaluation's fit), ``w`` from
+    :func:`fusion_weights`."""
     w = fusion_weights(net, filt, weight)[..., None, None]
-    return ((1.0 - w) * net.astype(np.float64) + w * fit_to(filt, net)).astype(np.float32)
+    net64 = torch.from_numpy(np.asarray(net, np.float64))
+    fit = affine_fit(torch.from_numpy(np.asarray(filt, np.float64)), net64).numpy()
+    return ((1.0 - w) * net64.numpy() + w * fit).astype(np.float32)

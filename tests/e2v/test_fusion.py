@@ -7,15 +7,24 @@ import json
 import numpy as np
 import pytest
 
-from asyncevgs.e2v.fusion import FusionConfig, correlation, fit_to, fuse, fusion_weights
+import torch
+
+from asyncevgs.e2v.fusion import FusionConfig, correlation, fuse, fusion_weights
+from asyncevgs.e2v.metrics import affine_fit
 from asyncevgs.errors import InputError, ShapeError
+
+
+def fit_to(src: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    return affine_fit(torch.from_numpy(src.astype(np.float64)), torch.from_numpy(ref.astype(np.float64))).numpy()
 
 
 def _frames(seed: int = 0, shape: tuple[int, ...] = (3, 12, 16)) -> np.ndarray:
     return np.random.default_rng(seed).random(shape).astype(np.float32)
 
 
-def test_fit_to_ignores_the_sources_brightness_scale() -> None:
+def test_the_brightness_fit_ignores_the_filters_scale() -> None:
+    """fuse maps the filter frame with the evaluation's fit (``metrics.affine_fit``): scale, offset and
+    sign of the filter do not matter, and a filter that saw no events maps to the network's mean."""
     src, ref = _frames(0), _frames(1)
     base = fit_to(src, ref)
     np.testing.assert_allclose(fit_to(3.0 * src - 2.0, ref), base, atol=1e-9)
