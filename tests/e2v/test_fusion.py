@@ -66,10 +66,34 @@ def test_fusion_rejects_bad_settings_and_shapes() -> None:
             bad.check()
 
 
+def _filter_frames(meta: dict, cutoff_hz: float, contrast: float) -> dict[int, np.ndarray]:
+    """The fusion filter's image at the end of each written window of an ``e2v run`` (its frames.json),
+    the stream cut again by ``voxel.iter_windows`` as the run cuts it."""
+    from asyncevgs.e2v.hpf import HighPassFilter
+    from asyncevgs.e2v.voxel import WindowSpec, iter_windows
+    from asyncevgs.events import open_events
+
+    W, H = meta["width"], meta["height"]
+    keep = {e["window"] for e in meta["frames"]}
+    with open_events(meta["events"], W, H) as rd:
+        t_first = int(next(c for c in rd.chunks() if len(c)).t[0])
+        f = HighPassFilter(W, H, cutoff_hz, contrast, t_init=t_first)
+        out = {}
+        for k, (win, _, t1) in enumerate(iter_windows(rd.chunks(), WindowSpec("count", meta["windows"]["events_per_window"]), W, H, t_start=t_first)):
+            f.update(win)
+            if k in keep:
+                out[k] = f.display(t1)
+    return out
+
+
 def test_e2v_run_blends_the_filter_into_the_clean_network_only(tmp_path) -> None:
-    """``frames.json`` records the fusion for the clean network; ``--clean-fusion 0`` and the general
-    network write none, and the blend changes the frames."""
+    """``frames.json`` records the fusion for the clean network (at the scene's threshold); ``--clean-fusion
+    0`` and the general network write none. The streamed blend equals ``fuse`` of the unblended frames
+    and the 0.5 Hz filter's image at each window's end (to the PNGs' 8-bit rounding)."""
+    from PIL import Image
+
     from asyncevgs.cli import main
+    from asyncevgs.scene import load_scene
 
     root = tmp_path / "room"
     args = ["simulate", "--preset", "room", "--width", "48", "--height", "27", "--duration", "0.3", "--seed", "7101", "--noise", "clean"]
@@ -77,17 +101,22 @@ def test_e2v_run_blends_the_filter_into_the_clean_network_only(tmp_path) -> None
     base = ["e2v", "run", str(root), "--no-preprocess"]
     runs = {"fused": ["--network", "clean", "--no-clean-flips"], "plain": ["--network", "clean", "--no-clean-flips", "--clean-fusion", "0"],
             "general": ["--network", "general"]}  # fmt: skip
-    frames = {}
+    meta = {}
     for name, extra in runs.items():
         assert main([*base, "--out", str(tmp_path / name), *extra]) == 0
-        frames[name] = json.loads((tmp_path / name / "frames.json").read_text())
-    assert frames["fused"]["fusion"] == {"weight": 0.3, "cutoff_hz": 0.5, "contrast": pytest.approx(frames["fused"]["fusion"]["contrast"])}
-    assert frames["fused"]["fusion"]["contrast"] > 0
-    assert frames["plain"]["fusion"] is None and frames["general"]["fusion"] is None
-    from PIL import Image
+        meta[name] = json.loads((tmp_path / name / "frames.json").read_text())
+    threshold = load_scene(root).contrast_threshold
+    assert threshold is not None
+    assert meta["fused"]["fusion"] == {"weight": 0.3, "cutoff_hz": 0.5, "contrast": pytest.approx(threshold)}
+    assert meta["plain"]["fusion"] is None and meta["general"]["fusion"] is None
 
-    a = np.stack([np.asarray(Image.open(tmp_path / "fused" / e["file"]), np.float64) for e in frames["fused"]["frames"]])
-    b = np.stack([np.asarray(Image.open(tmp_path / "plain" / e["file"]), np.float64) for e in frames["plain"]["frames"]])
-    assert a.shape == b.shape and np.abs(a - b).mean() > 0.2
+    def png(name: str) -> np.ndarray:
+        return np.stack([np.asarray(Image.open(tmp_path / name / e["file"]), np.float64) for e in meta[name]["frames"]])
+
+    fused, plain = png("fused"), png("plain")
+    assert fused.shape == plain.shape and np.abs(fused - plain).mean() > 0.2
+    filt = _filter_frames(meta["fused"], 0.5, threshold)
+    want = np.stack([np.clip(fuse(p / 255.0, filt[e["window"]], 0.3), 0, 1) * 255 for p, e in zip(plain, meta["fused"]["frames"])])
+    assert np.abs(fused - want).max() <= 1.5 and np.abs(fused - want).mean() < 0.5  # a 1 Hz filter or weight 0.2: max >= 12
     assert main([*base, "--out", str(tmp_path / "bad"), "--clean-fusion", "2"]) == 1
     assert not (tmp_path / "bad").exists()
