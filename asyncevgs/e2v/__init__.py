@@ -4,8 +4,10 @@ the paper's preprocessing and the ``asyncevgs e2v run | train`` commands.
 Modules: ``voxel`` (E2VID voxel grid, windows, frame times), ``models`` (E2VIDRecurrent, FireNet;
 state-dict compatible with the released checkpoints), ``checkpoint`` (weights_only loading, our
 shipped weights in ``weights/``), ``hpf`` (Scheerlinck 2018 high-pass filter), ``preprocess``
-(bilateral denoising + brightness balancing), ``run`` (the stage), ``data`` / ``train`` (our own
-training on simulated events), ``metrics`` / ``evaluate`` (E2V scores against GT frames), ``cli``.
+(bilateral denoising + brightness balancing), ``gate`` (noise gate: general or clean network),
+``ensemble`` (mirror ensemble), ``fusion`` (slow-filter fusion of the clean network's frames), ``run``
+(the stage), ``data`` / ``data3d`` / ``train`` (our own training on simulated events), ``metrics`` /
+``evaluate`` (E2V scores against GT frames), ``cli``.
 
 >>> from asyncevgs.e2v.run import run_e2v, E2VRunConfig
 >>> run_e2v("scene/", "out/frames", E2VRunConfig(method="learned"))
