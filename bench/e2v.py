@@ -67,7 +67,7 @@ class Args:
     clean_weights: Path = SHIPPED_CLEAN_WEIGHTS  # the clean network that the noise gate picks for clean streams
     gate: bool = True  # learned = the gated pair (as ``e2v run --method learned``); --no-gate: --weights alone
     clean_flips: bool = True  # the clean network as a 4-way mirror ensemble (as ``e2v run``)
-    clean_fusion: float = 0.3  # largest share of the 0.5 Hz filter image blended into the clean network's frames (as ``e2v run``); 0: none
+    clean_fusion: float = FusionConfig.weight  # largest share of the 0.5 Hz filter image blended into the clean network's frames (as ``e2v run``); 0: none
     seed: int = 0  # first held-out sequence / scene seed
     threads: int = 2  # torch threads
     skip: int = 2  # frames left out of the scores at the start of each sequence

@@ -35,7 +35,7 @@ class FusionConfig:
     contrast: float | None = None  # filter per-event log step; None: the scene's threshold, else 0.2
 
     def check(self) -> None:
-        if not (0.0 <= self.weight <= 1.0) or not math.isfinite(self.weight):
+        if not 0.0 <= self.weight <= 1.0:  # NaN fails the comparison too
             raise InputError(f"fusion weight must be in [0, 1], got {self.weight}")
         if self.cutoff_hz < 0 or not math.isfinite(self.cutoff_hz):
             raise InputError(f"fusion cutoff must be a finite number >= 0 Hz, got {self.cutoff_hz}")

@@ -107,7 +107,9 @@ def test_e2v_run_blends_the_filter_into_the_clean_network_only(tmp_path) -> None
         meta[name] = json.loads((tmp_path / name / "frames.json").read_text())
     threshold = load_scene(root).contrast_threshold
     assert threshold is not None
-    assert meta["fused"]["fusion"] == {"weight": 0.3, "cutoff_hz": 0.5, "contrast": pytest.approx(threshold)}
+    defaults = FusionConfig()  # the CLI's --clean-fusion default must match the library's
+    assert meta["fused"]["fusion"] == {"weight": defaults.weight, "cutoff_hz": defaults.cutoff_hz, "contrast": pytest.approx(threshold)}
+    assert defaults.weight == 0.3 and defaults.cutoff_hz == 0.5
     assert meta["plain"]["fusion"] is None and meta["general"]["fusion"] is None
 
     def png(name: str) -> np.ndarray:
@@ -115,8 +117,8 @@ def test_e2v_run_blends_the_filter_into_the_clean_network_only(tmp_path) -> None
 
     fused, plain = png("fused"), png("plain")
     assert fused.shape == plain.shape and np.abs(fused - plain).mean() > 0.2
-    filt = _filter_frames(meta["fused"], 0.5, threshold)
-    want = np.stack([np.clip(fuse(p / 255.0, filt[e["window"]], 0.3), 0, 1) * 255 for p, e in zip(plain, meta["fused"]["frames"])])
+    filt = _filter_frames(meta["fused"], defaults.cutoff_hz, threshold)
+    want = np.stack([np.clip(fuse(p / 255.0, filt[e["window"]], defaults.weight), 0, 1) * 255 for p, e in zip(plain, meta["fused"]["frames"])])
     assert np.abs(fused - want).max() <= 1.5 and np.abs(fused - want).mean() < 0.5  # a 1 Hz filter or weight 0.2: max >= 12
     assert main([*base, "--out", str(tmp_path / "bad"), "--clean-fusion", "2"]) == 1
     assert not (tmp_path / "bad").exists()
