@@ -59,23 +59,36 @@ class Train:
     """Train an E2V network on simulated sequences; writes model.pt + train_log.json into --out."""
 
     out: Path  # output folder
-    preset: Literal["firenet-cpu", "firenet-hpf-cpu", "firenet-hpf-long-cpu", "firenet-skip-cpu", "firenet-3d-cpu", "firenet-3d-skip-cpu", "e2vid8-3d-cpu", "firenet-3d-clean-a-cpu", "firenet-3d-clean-b-cpu", "firenet-3d-clean-c-cpu", "firenet-3d-clean-d-cpu", "smoke", "smoke-hpf", "smoke-skip", "smoke-3d"] = "firenet-3d-cpu"  # recipe; the default is the shipped weights' (see asyncevgs/e2v/weights/MODEL_CARD.md)
+    preset: Literal["firenet-cpu", "firenet-hpf-cpu", "firenet-hpf-long-cpu", "firenet-skip-cpu", "firenet-3d-cpu", "firenet-3d-skip-cpu", "e2vid8-3d-cpu", "firenet-3d-clean-a-cpu", "firenet-3d-clean-b-cpu", "firenet-3d-clean-c-cpu", "firenet-3d-clean-d-cpu", "firenet-3d-clean-cpu", "smoke", "smoke-hpf", "smoke-skip", "smoke-3d", "smoke-soup"] = "firenet-3d-cpu"  # recipe: firenet-3d-cpu the shipped general network's, firenet-3d-clean-cpu (a soup: stages a-d and their average) the clean network's (asyncevgs/e2v/weights/MODEL_CARD.md)
     iterations: int | None = None  # override the preset's optimiser steps (changes the schedule)
     stop_after: int | None = None  # stop after this many steps of the schedule (same weights as the full run there)
     seed: int = 0  # data, initialisation and batch order
     threads: int = 1  # torch CPU threads and data-simulation processes
-    init_checkpoint: Path | None = None  # for presets with a first stage: start from this result of it instead of training it
+    init_checkpoint: Path | None = None  # for presets with a first stage (a soup: its common start) start from this result of it instead of training it
+    # NAME=PATH [NAME=PATH ...]: use PATH as the result of stage NAME of the recipe's chain instead of training
+    # it, e.g. firenet-3d-cpu=asyncevgs/e2v/weights/firenet_asyncevgs.pt (the shipped general network)
+    stage_checkpoint: tuple[str, ...] = ()
     scene_cache: Path | None = None  # presets on 3D-simulator scenes: keep the simulated scenes here and reuse them (one folder per scene and simulation setting)
 
     def run(self) -> int:
-        from asyncevgs.e2v.train import PRESETS, train
+        from asyncevgs.e2v.soup import SOUPS, soup_stages, train_soup
+        from asyncevgs.e2v.train import PRESETS, parse_stage_checkpoints, stages, train
 
+        chain = soup_stages(SOUPS[self.preset]) if self.preset in SOUPS else stages(self.preset)
+        given = parse_stage_checkpoints(self.stage_checkpoint, chain)
+        if self.preset in SOUPS:
+            if self.iterations is not None or self.stop_after is not None:
+                raise InputError(f"--iterations and --stop-after do not apply to {self.preset}, a soup of fixed runs (asyncevgs/e2v/soup.py)")
+            log = train_soup(SOUPS[self.preset], self.out, self.seed, self.threads, init_checkpoint=self.init_checkpoint, scene_cache=self.scene_cache,
+                             stage_checkpoints=given)  # fmt: skip
+            print(f"trained a soup of {len(log['members'])} runs in {log['train_seconds']:.0f} s; held-out SSIM {log['val'][-1]['ssim']:.4f}; wrote {self.out / 'model.pt'}")
+            return 0
         cfg = dataclasses.replace(PRESETS[self.preset], seed=self.seed, threads=self.threads)
         if self.iterations is not None:
             if self.iterations <= 0:
                 raise InputError(f"--iterations must be positive, got {self.iterations}")
             cfg = dataclasses.replace(cfg, iterations=self.iterations)
-        log = train(cfg, self.out, stop_after=self.stop_after, init_checkpoint=self.init_checkpoint, scene_cache=self.scene_cache)
+        log = train(cfg, self.out, stop_after=self.stop_after, init_checkpoint=self.init_checkpoint, scene_cache=self.scene_cache, stage_checkpoints=given)
         v = log["val"][-1]
         print(f"trained {cfg.arch} ({log['num_parameters']} parameters) in {log['train_seconds']:.0f} s; held-out SSIM {v['ssim']:.4f}; wrote {self.out / 'model.pt'}", file=sys.stdout)
         return 0

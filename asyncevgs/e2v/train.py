@@ -5,7 +5,8 @@ input channels; ``firenet-hpf-long-cpu``: ``firenet-hpf-cpu`` followed by a seco
 pool with long hpf histories; ``firenet-skip-cpu``: the residual FireNet (``hpf_skip``) on long
 sequences trained in chunks; ``firenet-3d-cpu``: ``firenet-hpf-cpu`` fine-tuned on 3D-simulator scenes,
 ``data3d.py``; ``firenet-3d-clean-{a,b,c,d}-cpu``: its weights fine-tuned on clean scenes only, the
-clean network's stages; see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
+clean network's stages, trained and averaged in one command by the soup ``firenet-3d-clean-cpu``,
+``soup.py``; see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
 sequences of 16 count-windows each (``data.py``: still pictures and procedural textures, random smooth
 affine motion, C ~ N(0.18, 0.03), half clean / half v2e-noisy), random flips and 90-degree turns,
 FireNet (38k parameters, sigmoid output), Adam with cosine decay, back-propagation through the whole
@@ -307,16 +308,56 @@ def _load_init(model: torch.nn.Module, sd: dict[str, torch.Tensor], modules: tup
     model.load_state_dict(take, strict=False)
 
 
+def validation_set(cfg: TrainConfig, progress: bool = True, scene_cache: str | Path | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """A config's held-out set: (inputs [S, T, C, H, W], GT [S, T, H, W] linear). Planar: ``val_sequences``
+    sequences on held-out pictures; 3D: ``val_scenes`` scenes from ``VAL_SCENE_SEED`` (any training seed)."""
+    if cfg.scenes is None:
+        return make_dataset(range(cfg.val_sequences), cfg.data, "heldout", progress, workers=cfg.threads)
+    seeds = range(VAL_SCENE_SEED, VAL_SCENE_SEED + cfg.val_scenes)
+    return make_scene_dataset(seeds, cfg.scenes, cfg.data.num_bins, cfg.data.hpf_inputs, progress, cfg.threads, scene_cache)
+
+
+def stages(name: str) -> list[str]:
+    """The presets a preset's training runs before its own, nearest first (its ``init``, that one's ...)."""
+    out: list[str] = []
+    cur = PRESETS[name].init if name in PRESETS else None
+    while cur is not None:
+        if cur not in PRESETS or cur in out:
+            raise InputError(f"preset {name!r}: its chain of init stages names {cur!r}, unknown or repeated")
+        out.append(cur)
+        cur = PRESETS[cur].init
+    return out
+
+
+def parse_stage_checkpoints(items: tuple[str, ...] | list[str], chain: list[str]) -> dict[str, Path]:
+    """``NAME=PATH`` strings -> {stage: checkpoint}; every NAME must be one of ``chain`` (the stages run)."""
+    out: dict[str, Path] = {}
+    for item in items:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise InputError(f"stage checkpoint {item!r}: expected NAME=PATH")
+        if name not in chain:
+            raise InputError(f"stage checkpoint {item!r}: {name!r} is not a stage of this recipe (its stages: {', '.join(chain) or 'none'})")
+        if not Path(path).is_file():
+            raise InputError("stage checkpoint file not found", path)
+        out[name] = Path(path)
+    return out
+
+
 def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_after: int | None = None, init_checkpoint: str | Path | None = None,
-          scene_cache: str | Path | None = None) -> dict:  # fmt: skip
+          scene_cache: str | Path | None = None, stage_checkpoints: dict[str, Path] | None = None) -> dict:  # fmt: skip
     """Simulate the data, train, write ``model.pt`` and ``train_log.json`` into ``out_dir``; return the log.
 
     ``stop_after`` ends the run after that many steps of the ``cfg.iterations``-step schedule (same
     weights as the full run's at that step: the learning-rate schedule is unchanged). A config with
     ``init`` first trains that preset (same seed and threads) into ``out_dir/init`` and starts from its
     weights; ``init_checkpoint`` skips that stage and starts from a file holding its result instead.
-    ``scene_cache`` keeps the simulated 3D scenes of a ``scenes`` config there and reuses them (one folder
-    per scene config)."""
+    ``stage_checkpoints`` ({preset: file}) does so for any stage of the chain: the nearest one found
+    there ends it. ``scene_cache`` keeps the simulated 3D scenes of a ``scenes`` config there and reuses
+    them (one folder per scene config)."""
+    stage_checkpoints = stage_checkpoints or {}
+    if init_checkpoint is None and cfg.init in stage_checkpoints:
+        init_checkpoint = stage_checkpoints[cfg.init]
     if cfg.loss.w_correction > 0 and not cfg.hpf_skip:
         raise InputError("loss.w_correction penalises the hpf_skip correction: set hpf_skip or w_correction = 0")
     if cfg.chunk < 0:
@@ -338,7 +379,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
 
             t = time.time()
             train(replace(PRESETS[cfg.init], seed=cfg.seed, threads=cfg.threads), Path(out_dir) / "init", progress,
-                  scene_cache=scene_cache if PRESETS[cfg.init].scenes is not None else None)  # fmt: skip
+                  scene_cache=scene_cache if PRESETS[cfg.init].scenes is not None else None, stage_checkpoints=stage_checkpoints)  # fmt: skip
             init_checkpoint = Path(out_dir) / "init" / "model.pt"
             init_info = {"preset": cfg.init, "trained_here": True, "seconds": time.time() - t}
         else:
@@ -357,15 +398,10 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     cpu_start = time.process_time()  # wall time includes SIGSTOP pauses by other jobs; CPU time does not
     if cfg.scenes is None:
         tr_vox, tr_gt = make_dataset(range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.train_sequences), cfg.data, "train", progress, workers=cfg.threads)
-        va_vox, va_gt = make_dataset(range(cfg.val_sequences), cfg.data, "heldout", progress, workers=cfg.threads)
     else:
-        sc = cfg.scenes
-
-        def scenes(first: int, n: int) -> tuple[np.ndarray, np.ndarray]:
-            return make_scene_dataset(range(first, first + n), sc, cfg.data.num_bins, cfg.data.hpf_inputs, progress, cfg.threads, scene_cache)
-
-        tr_vox, tr_gt = scenes(cfg.seed * 100_000, cfg.train_scenes)
-        va_vox, va_gt = scenes(VAL_SCENE_SEED, cfg.val_scenes)
+        tr_vox, tr_gt = make_scene_dataset(range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.train_scenes), cfg.scenes, cfg.data.num_bins,
+                                           cfg.data.hpf_inputs, progress, cfg.threads, scene_cache)  # fmt: skip
+    va_vox, va_gt = validation_set(cfg, progress, scene_cache)
     tr_vox16 = torch.from_numpy(tr_vox.astype(np.float16, copy=False))  # halves the pool's memory
     tr_gt_t = torch.from_numpy(tr_gt)
     del tr_vox

@@ -69,6 +69,46 @@ def test_init_stage_and_init_checkpoint_agree(tmp_path: Path) -> None:
         del PRESETS["_first"]
 
 
+def test_stage_checkpoint_ends_the_chain_where_it_is_given(tmp_path: Path) -> None:
+    from asyncevgs.e2v.train import stages
+
+    first = dataclasses.replace(PRESETS["smoke"], iterations=2, val_every=2)
+    PRESETS["_first"] = first
+    PRESETS["_second"] = dataclasses.replace(first, init="_first", lr=1e-3)
+    try:
+        third = dataclasses.replace(first, init="_second", lr=5e-4)
+        whole = train(third, tmp_path / "whole", progress=False)
+        assert (tmp_path / "whole" / "init" / "init" / "model.pt").is_file()
+        given = {"_first": tmp_path / "whole" / "init" / "init" / "model.pt"}
+        part = train(third, tmp_path / "part", progress=False, stage_checkpoints=given)
+        assert not (tmp_path / "part" / "init" / "init").exists() and (tmp_path / "part" / "init" / "model.pt").is_file()
+        assert part["val"][-1]["ssim"] == whole["val"][-1]["ssim"]
+        sw = load_checkpoint(tmp_path / "whole" / "model.pt").state_dict()
+        sp = load_checkpoint(tmp_path / "part" / "model.pt").state_dict()
+        assert all(torch.equal(sw[k], sp[k]) for k in sw)
+        PRESETS["_third"] = third
+        assert stages("_third") == ["_second", "_first"]
+    finally:
+        for k in ("_first", "_second", "_third"):
+            PRESETS.pop(k, None)
+
+
+def test_stage_chains_and_their_parsing(tmp_path: Path) -> None:
+    import pytest
+
+    from asyncevgs.e2v.train import parse_stage_checkpoints, stages
+    from asyncevgs.errors import InputError
+
+    assert stages("firenet-3d-clean-b-cpu") == ["firenet-3d-clean-a-cpu", "firenet-3d-cpu", "firenet-hpf-cpu"]
+    assert stages("smoke") == []
+    f = tmp_path / "w.pt"
+    f.write_bytes(b"x")
+    assert parse_stage_checkpoints([f"firenet-3d-cpu={f}"], stages("firenet-3d-clean-a-cpu")) == {"firenet-3d-cpu": f}
+    for bad, msg in ((f"firenet-3d-cpu{f}", "NAME=PATH"), (f"firenet-cpu={f}", "not a stage"), ("firenet-3d-cpu=/no/such.pt", "not found")):
+        with pytest.raises(InputError, match=msg):
+            parse_stage_checkpoints([bad], stages("firenet-3d-clean-a-cpu"))
+
+
 def test_init_modules_take_the_trunk_only() -> None:
     import pytest
 
@@ -127,8 +167,9 @@ def test_cli_offers_every_preset():
     import typing
 
     from asyncevgs.e2v.cli import Train
+    from asyncevgs.e2v.soup import SOUPS
 
-    assert set(typing.get_args(typing.get_type_hints(Train)["preset"])) == set(PRESETS)
+    assert set(typing.get_args(typing.get_type_hints(Train)["preset"])) == set(PRESETS) | set(SOUPS)
 
 
 def test_e2vid_with_hpf_inputs_trains(tmp_path: Path) -> None:
