@@ -249,9 +249,10 @@ def scene3d_streams(noise: str, n_seeds: int, work: Path, regenerate: bool, firs
 
 
 def real_section(weights: Path, clean_weights: Path | None) -> dict:
-    """Frames of the real recordings. With ``clean_weights`` the learned method is gated like
-    ``e2v run --method learned`` (the gate's ratio and choice are kept in the rows; a stream gated to
-    the clean network would run here without its mirror ensemble and filter fusion: none of the recordings is)."""
+    """Frames of the real recordings. With the shipped weights the learned rows are ``e2v run --method
+    learned`` itself (gate, mirror ensemble and fusion as there). With other ``clean_weights`` the stream
+    is gated the same way and run with the picked file alone (no ensemble, no fusion); the gate's ratio
+    and choice are kept in the rows."""
     from PIL import Image
 
     from asyncevgs.e2v.run import E2VRunConfig, run_e2v
@@ -263,7 +264,8 @@ def real_section(weights: Path, clean_weights: Path | None) -> dict:
             out = RESULTS / "e2v_real" / f"{f.stem}_{method}"
             ckpt = weights
             gate = None
-            if method == "learned" and clean_weights is not None:
+            as_run = method == "learned" and weights == SHIPPED_WEIGHTS and clean_weights == SHIPPED_CLEAN_WEIGHTS
+            if method == "learned" and clean_weights is not None and not as_run:
                 from asyncevgs.events import open_events
                 from asyncevgs.e2v.gate import gate_stream
 
@@ -271,9 +273,15 @@ def real_section(weights: Path, clean_weights: Path | None) -> dict:
                     g = gate_stream(rd.chunks(), int(rd.width), int(rd.height))
                 gate = {"spread_ratio": g.spread_ratio, "choice": g.choice}
                 ckpt = clean_weights if g.choice == "clean" else weights
-            cfg = E2VRunConfig(method="checkpoint" if method == "learned" else "hpf", checkpoint=ckpt if method == "learned" else None, num_frames=12, progress=False)
+            if as_run:
+                cfg = E2VRunConfig(method="learned", num_frames=12, progress=False)
+            else:
+                cfg = E2VRunConfig(method="checkpoint" if method == "learned" else "hpf", checkpoint=ckpt if method == "learned" else None, num_frames=12, progress=False)
             s = run_e2v(f, out, cfg)
             meta = json.loads((out / "frames.json").read_text())
+            if as_run:
+                g = meta["noise_gate"] or {}
+                gate = {"spread_ratio": g.get("spread_ratio"), "choice": s["network"], "ensemble": meta["ensemble"], "fusion": meta["fusion"]}
             imgs = [np.array(Image.open(out / e["file"])) for e in meta["frames"]]
             st = np.array([im.std() for im in imgs])
             sat = np.array([((im <= 1) | (im >= 254)).mean() for im in imgs])
