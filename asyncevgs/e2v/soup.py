@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from asyncevgs.e2v.checkpoint import average_checkpoints, save_checkpoint
-from asyncevgs.e2v.train import PRESETS, TrainConfig, build, evaluate, stages, train, validation_set
+from asyncevgs.e2v.train import PRESETS, build, evaluate, stages, train_preset, validation_set
 from asyncevgs.errors import InputError
 from asyncevgs.fileio import write_json
 
@@ -75,14 +75,9 @@ def train_soup(recipe: SoupRecipe, out_dir: str | Path, seed: int = 0, threads: 
     out_dir = Path(out_dir)
     t_start = time.time()
 
-    def stage(name: str) -> tuple[TrainConfig, str | Path | None]:
-        cfg = replace(PRESETS[name], seed=seed, threads=threads)
-        return cfg, (scene_cache if cfg.scenes is not None else None)
-
     init_info: dict
     if init_checkpoint is None:
-        cfg, cache = stage(recipe.init)
-        train(cfg, out_dir / "init", progress, scene_cache=cache, stage_checkpoints=stage_checkpoints)
+        train_preset(recipe.init, out_dir / "init", seed, threads, progress, scene_cache, stage_checkpoints=stage_checkpoints)
         init_checkpoint = out_dir / "init" / "model.pt"
         init_info = {"preset": recipe.init, "trained_here": True, "seconds": time.time() - t_start}
     else:
@@ -91,16 +86,15 @@ def train_soup(recipe: SoupRecipe, out_dir: str | Path, seed: int = 0, threads: 
     init_info["sha256"] = _sha256(init_checkpoint)
     members = []
     for i, (name, stop_after) in enumerate(recipe.members):
-        cfg, cache = stage(name)
         print(f"[e2v train] soup member {i + 1}/{len(recipe.members)}: {name}" + (f", stopped after {stop_after} steps" if stop_after else ""),
               file=sys.stderr, flush=True)  # fmt: skip
-        log = train(cfg, out_dir / f"member{i}", progress, stop_after=stop_after, init_checkpoint=init_checkpoint, scene_cache=cache)
+        log = train_preset(name, out_dir / f"member{i}", seed, threads, progress, scene_cache, stop_after=stop_after, init_checkpoint=init_checkpoint)
         path = out_dir / f"member{i}" / "model.pt"
         members.append({"preset": name, "stop_after": stop_after, "file": str(path), "sha256": _sha256(path), "val": log["val"][-1],
                         "train_seconds": log["train_seconds"]})  # fmt: skip
     model = average_checkpoints([m["file"] for m in members])
-    first_cfg, cache = stage(recipe.members[0][0])
-    va_vox, va_gt = validation_set(first_cfg, progress, cache)
+    first_cfg = replace(PRESETS[recipe.members[0][0]], seed=seed, threads=threads)
+    va_vox, va_gt = validation_set(first_cfg, progress, scene_cache)
     val = evaluate(model, va_vox, va_gt, first_cfg.loss.burn_in)
     model.eval()
     meta = {"average_of": [{"file": f"member{i}/model.pt", "preset": m["preset"], "sha256": m["sha256"]} for i, m in enumerate(members)], "seed": seed,

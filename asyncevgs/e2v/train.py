@@ -375,11 +375,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
         if init_checkpoint is None:
             if cfg.init not in PRESETS:
                 raise InputError(f"unknown init preset {cfg.init!r}")
-            from dataclasses import replace
-
             t = time.time()
-            train(replace(PRESETS[cfg.init], seed=cfg.seed, threads=cfg.threads), Path(out_dir) / "init", progress,
-                  scene_cache=scene_cache if PRESETS[cfg.init].scenes is not None else None, stage_checkpoints=stage_checkpoints)  # fmt: skip
+            train_preset(cfg.init, Path(out_dir) / "init", cfg.seed, cfg.threads, progress, scene_cache, stage_checkpoints=stage_checkpoints)
             init_checkpoint = Path(out_dir) / "init" / "model.pt"
             init_info = {"preset": cfg.init, "trained_here": True, "seconds": time.time() - t}
         else:
@@ -441,6 +438,16 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     save_checkpoint(out_dir / "model.pt", model, meta)
     write_json(out_dir / "train_log.json", log)
     return log
+
+
+def train_preset(name: str, out_dir: str | Path, seed: int, threads: int, progress: bool = True, scene_cache: str | Path | None = None,
+                 **kwargs: Any) -> dict:  # fmt: skip
+    """:func:`train` on preset ``name`` with this seed and thread count; ``scene_cache`` reaches it only if it
+    trains on 3D scenes (a chain of stages mixes planar and 3D presets). ``kwargs``: the rest of :func:`train`'s."""
+    from dataclasses import replace
+
+    cfg = replace(PRESETS[name], seed=seed, threads=threads)
+    return train(cfg, out_dir, progress, scene_cache=scene_cache if cfg.scenes is not None else None, **kwargs)
 
 
 def dump_config(cfg: TrainConfig) -> str:
