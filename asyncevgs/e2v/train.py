@@ -6,7 +6,8 @@ pool with long hpf histories; ``firenet-skip-cpu``: the residual FireNet (``hpf_
 sequences trained in chunks; ``firenet-3d-cpu``: ``firenet-hpf-cpu`` fine-tuned on 3D-simulator scenes,
 ``data3d.py``; ``firenet-3d-clean-{a,b,c,d}-cpu``: its weights fine-tuned on clean scenes only, the
 clean network's stages, trained and averaged in one command by the soup ``firenet-3d-clean-cpu``,
-``soup.py``; see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
+``soup.py``; ``firenet-3d-clean-fine-cpu``: that soup fine-tuned on clean scenes plus scenes of
+``clutter-fine``, rooms with fine regular structure; see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
 sequences of 16 count-windows each (``data.py``: still pictures and procedural textures, random smooth
 affine motion, C ~ N(0.18, 0.03), half clean / half v2e-noisy), random flips and 90-degree turns,
 FireNet (38k parameters, sigmoid output), Adam with cosine decay, back-propagation through the whole
@@ -26,7 +27,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from collections.abc import Callable, Iterator
 from typing import Any, Literal
@@ -73,6 +74,10 @@ class TrainConfig:
     scenes: SceneSetConfig | None = None
     train_scenes: int = 0  # with scenes: training scenes (each ~ duration_s * gt_hz / seq_windows sequences)
     val_scenes: int = 0  # with scenes: held-out validation scenes
+    # with scenes: a second family of training scenes (e.g. another preset) added to the pool, mix_train_scenes
+    # of them (seeds seed * 100000.. as well); validation stays on the first family
+    mix_scenes: SceneSetConfig | None = None
+    mix_train_scenes: int = 0
     iterations: int = 900  # optimiser steps
     batch: int = 8  # sequences per step
     # > 0: truncated back-propagation through time: each step runs the next `chunk` windows of the
@@ -150,6 +155,13 @@ PRESETS: dict[str, TrainConfig] = {
     "firenet-3d-clean-b-cpu": _clean_stage(48, 1200, 2e-4, 600, "firenet-3d-clean-a-cpu"),
     "firenet-3d-clean-c-cpu": _clean_stage(96, 4000, 2e-4, 1000, "firenet-3d-clean-b-cpu"),
     "firenet-3d-clean-d-cpu": _clean_stage(48, 2000, 1.5e-4, 1000, "firenet-3d-clean-b-cpu"),
+    # round 9 (issue 4): the soup firenet-3d-clean-cpu (round 6) fine-tuned 1000 steps at 1e-4 on its 48 clean
+    # clutter scenes plus 32 clean scenes of clutter-fine (the same rooms with racks of thin boxes, grids of
+    # panels and slatted screens: regular fine detail, which clutter rarely shows and the clean network smoothed)
+    "firenet-3d-clean-fine-cpu": replace(
+        _clean_stage(48, 1000, 1e-4, 250, "firenet-3d-clean-cpu"), mix_scenes=SceneSetConfig(preset="clutter-fine", seq_windows=256, noise="clean"),
+        mix_train_scenes=32,
+    ),
     "smoke": TrainConfig(
         train_sequences=4, val_sequences=2, data=SequenceConfig(width=32, height=32, num_windows=5), iterations=3, batch=2, val_every=2, warmup=1,
         loss=LossConfig(burn_in=1),
@@ -318,13 +330,21 @@ def validation_set(cfg: TrainConfig, progress: bool = True, scene_cache: str | P
 
 
 def stages(name: str) -> list[str]:
-    """The presets a preset's training runs before its own, nearest first (its ``init``, that one's ...)."""
+    """The presets a preset's training runs before its own, nearest first (its ``init``, that one's ...).
+    An ``init`` may name a soup (``soup.SOUPS``): the soup, then the stages it trains before its members."""
+    from asyncevgs.e2v.soup import SOUPS
+
     out: list[str] = []
     cur = PRESETS[name].init if name in PRESETS else None
     while cur is not None:
-        if cur not in PRESETS or cur in out:
+        if cur in out or (cur not in PRESETS and cur not in SOUPS):
             raise InputError(f"preset {name!r}: its chain of init stages names {cur!r}, unknown or repeated")
         out.append(cur)
+        if cur in SOUPS:
+            rest = [SOUPS[cur].init, *stages(SOUPS[cur].init)]
+            if set(rest) & set(out):
+                raise InputError(f"preset {name!r}: its chain of init stages repeats {sorted(set(rest) & set(out))}")
+            return out + rest
         cur = PRESETS[cur].init
     return out
 
@@ -364,6 +384,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
         raise InputError(f"chunk must be >= 0 windows, got {cfg.chunk}")
     if scene_cache is not None and cfg.scenes is None:
         raise InputError("scene_cache (--scene-cache) is for configs on 3D-simulator scenes; this one uses the planar generator")
+    if cfg.mix_scenes is not None and (cfg.scenes is None or cfg.mix_train_scenes <= 0 or cfg.mix_scenes.seq_windows != cfg.scenes.seq_windows
+                                       or (cfg.mix_scenes.width, cfg.mix_scenes.height) != (cfg.scenes.width, cfg.scenes.height)):
+        raise InputError("mix_scenes adds 3D scenes to a scenes config: it needs scenes, mix_train_scenes > 0 and the same seq_windows and size")
     if cfg.scenes is not None and not (cfg.train_scenes > 0 and cfg.val_scenes > 0 and 0 <= cfg.seed < 9):
         raise InputError(f"3D-scene training needs train_scenes and val_scenes > 0 and a seed in 0..8, got {cfg.train_scenes}, {cfg.val_scenes}, {cfg.seed}")
     if stop_after is not None and not 0 < stop_after <= cfg.iterations:
@@ -373,10 +396,15 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
         from asyncevgs.e2v.checkpoint import load_checkpoint
 
         if init_checkpoint is None:
-            if cfg.init not in PRESETS:
-                raise InputError(f"unknown init preset {cfg.init!r}")
+            from asyncevgs.e2v.soup import SOUPS, train_soup
+
             t = time.time()
-            train_preset(cfg.init, Path(out_dir) / "init", cfg.seed, cfg.threads, progress, scene_cache, stage_checkpoints=stage_checkpoints)
+            if cfg.init in SOUPS:
+                train_soup(SOUPS[cfg.init], Path(out_dir) / "init", cfg.seed, cfg.threads, progress, scene_cache=scene_cache, stage_checkpoints=stage_checkpoints)
+            elif cfg.init in PRESETS:
+                train_preset(cfg.init, Path(out_dir) / "init", cfg.seed, cfg.threads, progress, scene_cache, stage_checkpoints=stage_checkpoints)
+            else:
+                raise InputError(f"unknown init preset {cfg.init!r}")
             init_checkpoint = Path(out_dir) / "init" / "model.pt"
             init_info = {"preset": cfg.init, "trained_here": True, "seconds": time.time() - t}
         else:
@@ -398,6 +426,11 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     else:
         tr_vox, tr_gt = make_scene_dataset(range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.train_scenes), cfg.scenes, cfg.data.num_bins,
                                            cfg.data.hpf_inputs, progress, cfg.threads, scene_cache)  # fmt: skip
+        if cfg.mix_scenes is not None:
+            mx_vox, mx_gt = make_scene_dataset(range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.mix_train_scenes), cfg.mix_scenes, cfg.data.num_bins,
+                                               cfg.data.hpf_inputs, progress, cfg.threads, scene_cache)  # fmt: skip
+            tr_vox, tr_gt = np.concatenate([tr_vox, mx_vox]), np.concatenate([tr_gt, mx_gt])
+            del mx_vox, mx_gt
     va_vox, va_gt = validation_set(cfg, progress, scene_cache)
     tr_vox16 = torch.from_numpy(tr_vox.astype(np.float16, copy=False))  # halves the pool's memory
     tr_gt_t = torch.from_numpy(tr_gt)
@@ -409,7 +442,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
         init_info["modules"] = list(cfg.init_modules) or "all"
         model.train()
     g = torch.Generator().manual_seed(cfg.seed)
-    log: dict = {"config": asdict(cfg), "num_parameters": num_parameters(model), "data_seconds": t_data, "init": init_info, "val": [], "loss": []}
+    log: dict = {"config": asdict(cfg), "num_parameters": num_parameters(model), "data_seconds": t_data, "pool_sequences": int(tr_vox16.shape[0]),
+                 "init": init_info, "val": [], "loss": []}  # fmt: skip
     if init_info is not None:  # where the run starts from, on the same validation set
         log["val_start"] = evaluate(model, va_vox, va_gt, cfg.loss.burn_in)
         print(f"[e2v train] start (init weights): held-out SSIM {log['val_start']['ssim']:.4f} MSE {log['val_start']['mse']:.5f}", file=sys.stderr, flush=True)
@@ -444,8 +478,6 @@ def train_preset(name: str, out_dir: str | Path, seed: int, threads: int, progre
                  **kwargs: Any) -> dict:  # fmt: skip
     """:func:`train` on preset ``name`` with this seed and thread count; ``scene_cache`` reaches it only if it
     trains on 3D scenes (a chain of stages mixes planar and 3D presets). ``kwargs``: the rest of :func:`train`'s."""
-    from dataclasses import replace
-
     cfg = replace(PRESETS[name], seed=seed, threads=threads)
     return train(cfg, out_dir, progress, scene_cache=scene_cache if cfg.scenes is not None else None, **kwargs)
 

@@ -145,11 +145,12 @@ CLUTTER_TEXTURES = ("astronaut", "coffee", "rocket", "hubble", "ihc", "colorwhee
                     "noise", "checker", "stripes", "text", "wood", "bricks")  # fmt: skip
 
 
-def _clutter(rng: np.random.Generator) -> ScenePreset:
+def _clutter(rng: np.random.Generator, fine: bool = False) -> ScenePreset:
     """A random room of random size with random boxes, balls, posters and thin posts, random light and sweep.
 
     Training data (the E2V network learns on it, see ``asyncevgs/e2v/weights/MODEL_CARD.md``), not a
-    benchmark scene: its layout changes completely with the seed, unlike the other presets' jitter."""
+    benchmark scene: its layout changes completely with the seed, unlike the other presets' jitter.
+    ``fine``: the same room (same draws) plus fine regular structure drawn after it (:func:`_fine_structure`)."""
     g, T = Geometry(), _Tex()
 
     def tex() -> int:
@@ -201,7 +202,72 @@ def _clutter(rng: np.random.Generator) -> ScenePreset:
     if rng.uniform() < 0.5:
         start, end = end, start
     target = (float(rng.uniform(-0.1, 0.1)) * depth, 0.5 * (y0 + 0.5 * (floor + top)), depth * float(rng.uniform(0.5, 0.8)))
+    if fine:  # drawn last, so the room is the clutter preset's of the same seed
+        _fine_structure(g, rng, tex, tint, depth, half, floor, top)
+        return ScenePreset("clutter-fine", "random room with random objects plus shelves of thin boxes, grids of panels "
+                           "and slatted screens (E2V training data)", g, T.names, light, start, end, target)  # fmt: skip
     return ScenePreset("clutter", "random room with random objects (E2V training data)", g, T.names, light, start, end, target)
+
+
+def _fine_structure(g: Geometry, rng: np.random.Generator, tex: Callable[[], int], tint: Callable[[], tuple[float, float, float]],
+                    depth: float, half: float, floor: float, top: float) -> None:  # fmt: skip
+    """Regular fine detail that plain clutter rooms rarely show: one to three of a rack of boards with
+    rows of thin boxes standing on them, a grid of panels standing out from the back wall, and a
+    screen of thin slats. Sizes scale with the room (``depth`` metres to the back wall, y down)."""
+    kinds = [k for k in ("rack", "grid", "slats") if rng.uniform() < 0.5] or [str(rng.choice(["rack", "grid", "slats"]))]
+    for kind in kinds:
+        if kind == "rack":
+            z = depth * float(rng.uniform(0.35, 0.85))
+            w = z * float(rng.uniform(0.3, 0.8))
+            x0 = float(rng.uniform(-0.45, 0.45)) * z - 0.5 * w
+            d = z * float(rng.uniform(0.05, 0.12))
+            rows = int(rng.integers(1, 4))
+            row_h = min(z * float(rng.uniform(0.08, 0.2)), (floor - top) / (rows + 0.5))
+            y_base = floor - float(rng.uniform(0.0, 0.3)) * (floor - top)
+            board = tex()
+            for r in range(rows):
+                y = y_base - r * row_h
+                g.add_box((x0, y - 0.03 * row_h, z - d), (x0 + w, y, z + d), board, 2.0 / row_h, tint())
+                x, tx = x0, [tex() for _ in range(int(rng.integers(1, 5)))]
+                while x < x0 + w - 0.02 * w:
+                    bw = w * float(rng.uniform(0.01, 0.05))
+                    bh = row_h * float(rng.uniform(0.55, 0.95))
+                    g.add_box((x, y - 0.03 * row_h - bh, z - 0.8 * d), (min(x + bw, x0 + w), y - 0.03 * row_h, z + 0.8 * d),
+                              tx[int(rng.integers(len(tx)))], 4.0 / row_h, tint())  # fmt: skip
+                    x += bw + w * float(rng.uniform(0.0, 0.012))
+        elif kind == "grid":
+            nr, nc = int(rng.integers(1, 4)), int(rng.integers(2, 7))
+            gw = 2 * half * float(rng.uniform(0.3, 0.8))
+            gh = (floor - top) * float(rng.uniform(0.3, 0.7))
+            gx, gy = float(rng.uniform(-half, half - gw)), float(rng.uniform(top, floor - gh))
+            cw, ch = gw / nc, gh / nr
+            fill = float(rng.uniform(0.5, 0.85))  # share of a cell a panel covers
+            t, c_ = tex(), tint()
+            out = depth * float(rng.uniform(0.005, 0.03))
+            for r in range(nr):
+                for c in range(nc):
+                    px = gx + c * cw + 0.5 * (1 - fill) * cw + float(rng.uniform(-0.03, 0.03)) * cw
+                    py = gy + r * ch + 0.5 * (1 - fill) * ch
+                    g.add_box((px, py, depth - out - 0.01), (px + fill * cw, py + fill * ch, depth - 0.01), t, 2.0 / (fill * cw), c_)
+        elif kind == "slats":
+            z = depth * float(rng.uniform(0.2, 0.6))
+            w = z * float(rng.uniform(0.3, 0.9))
+            h = min(z * float(rng.uniform(0.2, 0.6)), floor - top)
+            x0 = float(rng.uniform(-0.4, 0.4)) * z - 0.5 * w
+            y1 = floor - float(rng.uniform(0.0, 0.4)) * (floor - h - top)
+            n = int(rng.integers(5, 25))
+            pitch = w / n
+            sw = pitch * float(rng.uniform(0.2, 0.7))
+            t, c_ = tex(), tint()
+            vertical = rng.uniform() < 0.6
+            for k in range(n):
+                if vertical:
+                    g.add_box((x0 + k * pitch, y1 - h, z), (x0 + k * pitch + sw, y1, z + sw), t, 4.0 / sw, c_)
+                else:
+                    yk = y1 - h + k * h / n
+                    g.add_box((x0, yk, z), (x0 + w, yk + sw * h / w, z + sw), t, 4.0 / (sw * h / w), c_)
+        else:
+            raise InputError(f"unknown structure {kind!r}")
 
 
 PRESETS: dict[str, Callable[[np.random.Generator], ScenePreset]] = {
@@ -211,6 +277,7 @@ PRESETS: dict[str, Callable[[np.random.Generator], ScenePreset]] = {
     "shelf": _shelf,
     "tiny": _tiny,
     "clutter": _clutter,
+    "clutter-fine": lambda rng: _clutter(rng, fine=True),
 }
 
 

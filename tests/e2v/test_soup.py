@@ -95,3 +95,24 @@ def test_cli_refuses_schedule_overrides_for_a_soup(tmp_path: Path, capsys: pytes
     w.write_bytes(b"x")
     assert main(["e2v", "train", "--preset", "smoke-soup", "--out", str(tmp_path / "o"), "--stage-checkpoint", f"smoke={w}"]) == 1
     assert "not a stage" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+def test_a_preset_may_start_from_a_soup(tmp_path: Path) -> None:
+    import dataclasses
+
+    from asyncevgs.e2v.train import stages, train
+
+    after = dataclasses.replace(PRESETS["smoke-hpf"], init="smoke-soup", lr=1e-3)
+    PRESETS["_after_soup"] = after
+    try:
+        assert stages("_after_soup") == ["smoke-soup", "smoke-hpf"]
+        whole = train(after, tmp_path / "whole", progress=False)
+        assert (tmp_path / "whole" / "init" / "member1" / "model.pt").is_file()  # the soup was trained first
+        soup_file = tmp_path / "whole" / "init" / "model.pt"
+        assert whole["init"]["preset"] == "smoke-soup" and whole["init"]["trained_here"]
+        # the soup's result given as its stage checkpoint: same start, same weights, nothing retrained
+        part = train(after, tmp_path / "part", progress=False, stage_checkpoints={"smoke-soup": soup_file})
+        assert not (tmp_path / "part" / "init").exists() and part["init"]["sha256"] == whole["init"]["sha256"]
+        assert _equal(_state(tmp_path / "whole" / "model.pt"), _state(tmp_path / "part" / "model.pt"))
+    finally:
+        del PRESETS["_after_soup"]

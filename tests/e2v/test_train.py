@@ -182,3 +182,26 @@ def test_e2vid_with_hpf_inputs_trains(tmp_path: Path) -> None:
     assert isinstance(m, E2VIDRecurrent) and m.cfg.hpf_inputs == (1.0,) and m.cfg.base_num_channels == 4
     assert 0 < log["val"][-1]["ssim"] < 1
     assert PRESETS["e2vid8-3d-cpu"].arch == "E2VIDRecurrent" and PRESETS["e2vid8-3d-cpu"].data.hpf_inputs == (1.0, 10.0)
+
+
+def test_mix_scenes_add_a_second_scene_family_to_the_pool(tmp_path: Path) -> None:
+    import pytest
+
+    from asyncevgs.e2v.data3d import SceneSetConfig
+    from asyncevgs.e2v.train import stages
+    from asyncevgs.errors import InputError
+
+    base = dataclasses.replace(PRESETS["smoke-3d"], train_scenes=1, iterations=1, val_every=1)
+    plain = train(base, tmp_path / "plain", progress=False, scene_cache=tmp_path / "cache")
+    mixed_cfg = dataclasses.replace(base, mix_scenes=dataclasses.replace(base.scenes, preset="clutter-fine"), mix_train_scenes=1)
+    mixed = train(mixed_cfg, tmp_path / "mixed", progress=False, scene_cache=tmp_path / "cache")
+    assert mixed["pool_sequences"] == 2 * plain["pool_sequences"]
+    assert any(p.name.startswith("clutter-fine_0_") for p in (tmp_path / "cache").iterdir())
+    sp, sm = (load_checkpoint(tmp_path / n / "model.pt").state_dict() for n in ("plain", "mixed"))
+    assert not all(torch.equal(sp[k], sm[k]) for k in sp)  # the second family reached the batches
+    for bad in (dataclasses.replace(mixed_cfg, mix_train_scenes=0), dataclasses.replace(mixed_cfg, mix_scenes=SceneSetConfig(preset="clutter-fine"))):
+        with pytest.raises(InputError, match="mix_scenes"):
+            train(bad, tmp_path / "bad", progress=False)
+    assert not (tmp_path / "bad").exists()
+    # the round-9 preset starts from the shipped clean soup, whose stages follow
+    assert stages("firenet-3d-clean-fine-cpu")[:2] == ["firenet-3d-clean-cpu", "firenet-3d-clean-b-cpu"]

@@ -1,4 +1,4 @@
-"""Scene presets: the random ``clutter`` preset (E2V training data)."""
+"""Scene presets: the random ``clutter`` and ``clutter-fine`` presets (E2V training data)."""
 
 from __future__ import annotations
 
@@ -40,3 +40,19 @@ def test_clutter_sweep_sees_the_scene():
             rgb, depth = r.render(K, look_at(np.array(c), np.array(p.target)), W, H, ss=1)
             assert (depth > 0).mean() > 0.5, (seed, c)
             assert np.isfinite(rgb).all() and rgb.std() > 0.01
+
+
+def test_clutter_fine_is_the_clutter_room_plus_fine_structure():
+    kinds = set()
+    for seed in range(12):
+        plain, fine = build_preset("clutter", seed), build_preset("clutter-fine", seed)
+        n = len(plain.geometry.kind)
+        # the room is the plain preset's of the same seed (drawn first, from the same stream) ...
+        np.testing.assert_array_equal(np.asarray(fine.geometry.params)[:n], _params(seed))
+        assert (fine.path_start, fine.path_end, fine.target) == (plain.path_start, plain.path_end, plain.target)
+        # ... with at least one rack, grid or slatted screen after it, many small primitives
+        assert len(fine.geometry.kind) > n
+        kinds.add(len(fine.geometry.kind) - n)
+        assert set(fine.textures) <= set(CLUTTER_TEXTURES) and not set(fine.textures) & {"chelsea", "gravel"}
+    assert len(kinds) >= 6 and max(kinds) >= 20
+    np.testing.assert_array_equal(np.asarray(build_preset("clutter-fine", 5).geometry.params), np.asarray(build_preset("clutter-fine", 5).geometry.params))

@@ -204,7 +204,7 @@ def test_inputs_carry_nothing_that_links_the_clocks(tiny_scene):
     assert abs(t_rgb[0] - ev.t[0] * 1e-6) > 1.0
 
 
-@pytest.mark.parametrize("preset", ["room", "desk", "street", "shelf", "clutter"])
+@pytest.mark.parametrize("preset", ["room", "desk", "street", "shelf", "clutter", "clutter-fine"])
 def test_every_preset_passes_scene_check(tmp_path, preset):
     from asyncevgs.scene import check_scene
     from asyncevgs.synth.rig import EventCameraConfig, RgbCameraConfig
