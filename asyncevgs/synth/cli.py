@@ -37,9 +37,10 @@ class Simulate:
         from asyncevgs.synth.simulate import SimConfig, simulate
 
         if self.list:
+            w = max(map(len, PRESETS))
             for name in PRESETS:
                 p = build_preset(name, 0)
-                print(f"{name:8s} {p.description} ({len(p.geometry.kind)} primitives)")
+                print(f"{name:{w}s} {p.description} ({len(p.geometry.kind)} primitives)")
             return 0
         if self.out is None:
             raise InputError("give --out DIR (or --list)")

@@ -204,7 +204,7 @@ def _clutter(rng: np.random.Generator, fine: bool = False) -> ScenePreset:
     target = (float(rng.uniform(-0.1, 0.1)) * depth, 0.5 * (y0 + 0.5 * (floor + top)), depth * float(rng.uniform(0.5, 0.8)))
     if fine:  # drawn last, so the room is the clutter preset's of the same seed
         _fine_structure(g, rng, tex, tint, depth, half, floor, top)
-        return ScenePreset("clutter-fine", "random room with random objects plus shelves of thin boxes, grids of panels "
+        return ScenePreset("clutter-fine", "random room with random objects plus racks of thin boxes, grids of panels "
                            "and slatted screens (E2V training data)", g, T.names, light, start, end, target)  # fmt: skip
     return ScenePreset("clutter", "random room with random objects (E2V training data)", g, T.names, light, start, end, target)
 
