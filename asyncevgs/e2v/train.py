@@ -332,7 +332,7 @@ def validation_set(cfg: TrainConfig, progress: bool = True, scene_cache: str | P
 def stages(name: str) -> list[str]:
     """The presets a preset's training runs before its own, nearest first (its ``init``, that one's ...).
     An ``init`` may name a soup (``soup.SOUPS``): the soup, then the stages it trains before its members."""
-    from asyncevgs.e2v.soup import SOUPS
+    from asyncevgs.e2v.soup import SOUPS, soup_stages
 
     out: list[str] = []
     cur = PRESETS[name].init if name in PRESETS else None
@@ -341,7 +341,7 @@ def stages(name: str) -> list[str]:
             raise InputError(f"preset {name!r}: its chain of init stages names {cur!r}, unknown or repeated")
         out.append(cur)
         if cur in SOUPS:
-            rest = [SOUPS[cur].init, *stages(SOUPS[cur].init)]
+            rest = soup_stages(SOUPS[cur])
             if set(rest) & set(out):
                 raise InputError(f"preset {name!r}: its chain of init stages repeats {sorted(set(rest) & set(out))}")
             return out + rest
