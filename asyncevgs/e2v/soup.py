@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 
 from asyncevgs.e2v.checkpoint import average_checkpoints, save_checkpoint
-from asyncevgs.e2v.train import PRESETS, build, evaluate, stages, train_preset, validation_set
+from asyncevgs.e2v.train import PRESETS, build, evaluate, init_stage, stages, train_preset, validation_set
 from asyncevgs.errors import InputError
 from asyncevgs.fileio import write_json
 
@@ -57,9 +57,6 @@ def train_soup(recipe: SoupRecipe, out_dir: str | Path, seed: int = 0, threads: 
     ``seed`` and ``threads`` apply to every stage; ``scene_cache`` and ``stage_checkpoints`` (results of
     the init's own stages, or of the init itself) as in :func:`train.train`. The log's ``val`` is the
     mean's score on the first member's held-out set (each member's own is in ``members``)."""
-    stage_checkpoints = stage_checkpoints or {}
-    if init_checkpoint is None and recipe.init in stage_checkpoints:
-        init_checkpoint = stage_checkpoints[recipe.init]
     for name in (recipe.init, *(m for m, _ in recipe.members)):
         if name not in PRESETS:
             raise InputError(f"soup recipe names an unknown preset {name!r}")
@@ -75,15 +72,7 @@ def train_soup(recipe: SoupRecipe, out_dir: str | Path, seed: int = 0, threads: 
     out_dir = Path(out_dir)
     t_start = time.time()
 
-    init_info: dict
-    if init_checkpoint is None:
-        train_preset(recipe.init, out_dir / "init", seed, threads, progress, scene_cache, stage_checkpoints=stage_checkpoints)
-        init_checkpoint = out_dir / "init" / "model.pt"
-        init_info = {"preset": recipe.init, "trained_here": True, "seconds": time.time() - t_start}
-    else:
-        init_info = {"preset": recipe.init, "trained_here": False, "checkpoint": str(init_checkpoint)}
-    init_checkpoint = Path(init_checkpoint)
-    init_info["sha256"] = _sha256(init_checkpoint)
+    init_checkpoint, init_info = init_stage(recipe.init, out_dir, seed, threads, progress, scene_cache, init_checkpoint, stage_checkpoints)
     members = []
     for i, (name, stop_after) in enumerate(recipe.members):
         print(f"[e2v train] soup member {i + 1}/{len(recipe.members)}: {name}" + (f", stopped after {stop_after} steps" if stop_after else ""),

@@ -375,9 +375,6 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     ``stage_checkpoints`` ({preset: file}) does so for any stage of the chain: the nearest one found
     there ends it. ``scene_cache`` keeps the simulated 3D scenes of a ``scenes`` config there and reuses
     them (one folder per scene config)."""
-    stage_checkpoints = stage_checkpoints or {}
-    if init_checkpoint is None and cfg.init in stage_checkpoints:
-        init_checkpoint = stage_checkpoints[cfg.init]
     if cfg.loss.w_correction > 0 and not cfg.hpf_skip:
         raise InputError("loss.w_correction penalises the hpf_skip correction: set hpf_skip or w_correction = 0")
     if cfg.chunk < 0:
@@ -395,24 +392,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     if cfg.init is not None or init_checkpoint is not None:
         from asyncevgs.e2v.checkpoint import load_checkpoint
 
-        if init_checkpoint is None:
-            from asyncevgs.e2v.soup import SOUPS, train_soup
-
-            t = time.time()
-            if cfg.init in SOUPS:
-                train_soup(SOUPS[cfg.init], Path(out_dir) / "init", cfg.seed, cfg.threads, progress, scene_cache=scene_cache, stage_checkpoints=stage_checkpoints)
-            elif cfg.init in PRESETS:
-                train_preset(cfg.init, Path(out_dir) / "init", cfg.seed, cfg.threads, progress, scene_cache, stage_checkpoints=stage_checkpoints)
-            else:
-                raise InputError(f"unknown init preset {cfg.init!r}")
-            init_checkpoint = Path(out_dir) / "init" / "model.pt"
-            init_info = {"preset": cfg.init, "trained_here": True, "seconds": time.time() - t}
-        else:
-            init_info = {"preset": cfg.init, "trained_here": False, "checkpoint": str(init_checkpoint)}
+        init_checkpoint, init_info = init_stage(cfg.init, out_dir, cfg.seed, cfg.threads, progress, scene_cache, init_checkpoint, stage_checkpoints)
         init_model = load_checkpoint(init_checkpoint)
-        import hashlib
-
-        init_info["sha256"] = hashlib.sha256(Path(init_checkpoint).read_bytes()).hexdigest()
     steps = cfg.iterations if stop_after is None else stop_after
     from tqdm import tqdm
 
@@ -472,6 +453,34 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     save_checkpoint(out_dir / "model.pt", model, meta)
     write_json(out_dir / "train_log.json", log)
     return log
+
+
+def init_stage(name: str | None, out_dir: str | Path, seed: int, threads: int, progress: bool = True, scene_cache: str | Path | None = None,
+               init_checkpoint: str | Path | None = None, stage_checkpoints: dict[str, Path] | None = None) -> tuple[Path, dict]:  # fmt: skip
+    """The weights a run starts from: ``init_checkpoint``, else ``stage_checkpoints[name]``, else stage ``name``
+    (a preset or a soup, ``soup.SOUPS``) trained into ``out_dir/init`` with this seed and thread count.
+    Returns the file and its log entry (preset, trained_here, seconds or checkpoint, sha256)."""
+    import hashlib
+
+    stage_checkpoints = stage_checkpoints or {}
+    if init_checkpoint is None and name in stage_checkpoints:
+        init_checkpoint = stage_checkpoints[name]
+    if init_checkpoint is None:
+        from asyncevgs.e2v.soup import SOUPS, train_soup
+
+        t = time.time()
+        if name in SOUPS:
+            train_soup(SOUPS[name], Path(out_dir) / "init", seed, threads, progress, scene_cache=scene_cache, stage_checkpoints=stage_checkpoints)
+        elif name in PRESETS:
+            train_preset(name, Path(out_dir) / "init", seed, threads, progress, scene_cache, stage_checkpoints=stage_checkpoints)
+        else:
+            raise InputError(f"unknown init preset {name!r}")
+        init_checkpoint = Path(out_dir) / "init" / "model.pt"
+        info = {"preset": name, "trained_here": True, "seconds": time.time() - t}
+    else:
+        info = {"preset": name, "trained_here": False, "checkpoint": str(init_checkpoint)}
+    info["sha256"] = hashlib.sha256(Path(init_checkpoint).read_bytes()).hexdigest()
+    return Path(init_checkpoint), info
 
 
 def train_preset(name: str, out_dir: str | Path, seed: int, threads: int, progress: bool = True, scene_cache: str | Path | None = None,
