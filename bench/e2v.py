@@ -20,8 +20,9 @@ per-stream rows keep the general network's and the unblended clean scores too).
    yet) for every method alike. hpf uses the true mean contrast threshold and its best cutoff of a sweep
    *on the test data itself* (the most generous tuning); raw integration is the cutoff-0 filter.
    Structure agreement: SSIM between SPEC's structure maps S(.) of the fitted output and of the GT.
-   Oracle (3D sets, not a method): the hpf run on the true log intensity at the GT frames, no events;
-   what a perfect high-pass filter could score on the same frames.
+   Oracle (not a method; every simulated set): the hpf run on the true log intensity at the GT frames,
+   no events, over the filter's cutoff sweep; what a perfect high-pass filter could score on the same
+   frames. It cannot know the first image either, so a goal above it asks a method to guess that image.
 3. Real recordings (``../shared/data/real-events``): frames from learned and hpf, sanity checks and a
    contact sheet.
 4. Speed: reconstructed frames/s at 320x180 and 1280x720 (0.35 W H events per window) on this CPU.
@@ -92,11 +93,12 @@ def exact_log_hpf(gt_linear: np.ndarray, times_us: np.ndarray, cutoff_hz: float)
     return out.astype(np.float32)
 
 
-ORACLE_CUTOFFS_HZ = (0.3, 1.0, 3.0)
+ORACLE_CUTOFFS_HZ = tuple(c for c in CUTOFFS_HZ if c > 0)  # the filter's own sweep
 
 
 def oracle_scores(streams: list[dict], skip: int) -> dict:
-    """Mean SSIM / MSE of the exact-log hpf oracle per cutoff, and the best one (3D sets: GT at 100 Hz)."""
+    """Mean SSIM / MSE of the exact-log hpf oracle per cutoff, and the best one (run at the GT frames: the 3D
+    sets' 100 Hz, the generator's window ends)."""
     rows = {str(c): [score(exact_log_hpf(s["gt"], s["times"], c), s["gt"], skip) for s in streams] for c in ORACLE_CUTOFFS_HZ}
     sweep = {c: {"ssim": float(np.mean([r["ssim"] for r in v])), "mse": float(np.mean([r["mse"] for r in v]))} for c, v in rows.items()}
     best = max(sweep, key=lambda c: sweep[c]["ssim"])
@@ -347,11 +349,14 @@ def main(args: Args) -> int:
     t0 = time.time()
     for noise in ("clean", "realistic"):
         if "synth" in sections:
-            report[f"synth_{noise}"] = evaluate_streams(synth_streams(noise, n_seq, 1000 + args.seed), model, args.skip, clean_model=clean, fusion=fusion)
+            streams = synth_streams(noise, n_seq, 1000 + args.seed)
+            report[f"synth_{noise}"] = evaluate_streams(streams, model, args.skip, clean_model=clean, fusion=fusion)
+            report[f"synth_{noise}"]["oracle_exact_log_hpf"] = oracle_scores(streams, args.skip)
             print(f"[{time.time() - t0:.0f} s] held-out generator, {noise}: done", file=sys.stderr, flush=True)
         if "scenes" in sections:
-            report[f"scenes_{noise}"] = evaluate_streams(scene_streams(noise, n_scene, 500 + args.seed, RESULTS / "e2v_scenes"), model, args.skip,
-                                                          clean_model=clean, fusion=fusion)  # fmt: skip
+            streams = scene_streams(noise, n_scene, 500 + args.seed, RESULTS / "e2v_scenes")
+            report[f"scenes_{noise}"] = evaluate_streams(streams, model, args.skip, clean_model=clean, fusion=fusion)
+            report[f"scenes_{noise}"]["oracle_exact_log_hpf"] = oracle_scores(streams, args.skip)
             print(f"[{time.time() - t0:.0f} s] 3D simulator tiny scenes, {noise}: done", file=sys.stderr, flush=True)
         if "scenes3d" in sections:
             streams, info = scene3d_streams(noise, 1 if args.quick else args.scene3d_seeds, RESULTS / "e2v_scenes3d", args.regenerate,
@@ -369,21 +374,26 @@ def main(args: Args) -> int:
     report["bench_seconds"] = round(time.time() - t0, 1)
     (RESULTS / f"{args.name}.json").write_text(json.dumps(report, indent=2) + "\n")
 
-    print(f"\n{'data':<22} {'learned SSIM':>12} {'hpf tuned':>10} {'(cutoff)':>9} {'raw int.':>9} {'gap':>7} {'goal':>5} | {'MSE learned':>11} {'hpf':>8} {'raw':>8} | {'struct L/H/R':>17}")
+    print(f"\n{'data':<22} {'learned SSIM':>12} {'hpf tuned':>10} {'(cutoff)':>9} {'raw int.':>9} {'oracle':>7} {'gap':>7} {'goal':>5} | {'MSE learned':>11} {'hpf':>8} {'raw':>8} | {'struct L/H/R':>17}")
     for key, goal in (("synth_clean", 0.05), ("synth_realistic", 0.10), ("scenes_clean", 0.05), ("scenes_realistic", 0.10),
                       ("scenes3d_clean", 0.05), ("scenes3d_realistic", 0.10)):  # fmt: skip
         if key not in report:
             continue
         r = report[key]
         gap = r["learned"]["ssim"] - r["hpf_tuned"]["ssim"]
-        print(f"{key:<22} {r['learned']['ssim']:>12.4f} {r['hpf_tuned']['ssim']:>10.4f} {r['hpf_best_cutoff_hz']:>7.1f}Hz {r['raw_integration']['ssim']:>9.4f} {gap:>+7.3f} {'met' if gap >= goal else 'NOT':>5} | "
+        oracle = f"{r['oracle_exact_log_hpf']['best']['ssim']:>7.4f}" if "oracle_exact_log_hpf" in r else f"{'-':>7}"
+        print(f"{key:<22} {r['learned']['ssim']:>12.4f} {r['hpf_tuned']['ssim']:>10.4f} {r['hpf_best_cutoff_hz']:>7.1f}Hz {r['raw_integration']['ssim']:>9.4f} {oracle} {gap:>+7.3f} {'met' if gap >= goal else 'NOT':>5} | "
               f"{r['learned']['mse']:>11.5f} {r['hpf_tuned']['mse']:>8.5f} {r['raw_integration']['mse']:>8.5f} | "
               f"{r['structure_ssim']['learned']:.3f}/{r['structure_ssim']['hpf_tuned']:.3f}/{r['structure_ssim']['raw_integration']:.3f}")  # fmt: skip
+    for key in ("synth_clean", "synth_realistic", "scenes_clean", "scenes_realistic", "scenes3d_clean", "scenes3d_realistic"):
+        if key in report:
+            o = report[key]["oracle_exact_log_hpf"]
+            goal = report[key]["hpf_tuned"]["ssim"] + (0.05 if key.endswith("clean") else 0.10)
+            print(f"{key} oracle (not a method): hpf on the true log intensity at the GT frames, no events: SSIM {o['best']['ssim']:.4f} at {o['best_cutoff_hz']:g} Hz"
+                  f" (the goal asks for {goal:.4f})")
     for key in ("scenes3d_clean", "scenes3d_realistic"):
         if key in report:
             r = report[key]
-            o = r["oracle_exact_log_hpf"]
-            print(f"\n{key} oracle (not a method): hpf on the true log intensity, no events: SSIM {o['best']['ssim']:.4f} at {o['best_cutoff_hz']:g} Hz")
             print(f"\n{key} per scene (SSIM learned / tuned hpf at {r['hpf_best_cutoff_hz']:g} Hz):")
             gates = r.get("gate") or [None] * len(r["streams"])
             for name, a, b, g in zip(r["streams"], r["learned_per_stream_ssim"], r["hpf_tuned_per_stream_ssim"], gates):

@@ -59,7 +59,7 @@ class Train:
     """Train an E2V network on simulated sequences; writes model.pt + train_log.json into --out."""
 
     out: Path  # output folder
-    preset: Literal["firenet-cpu", "firenet-hpf-cpu", "firenet-hpf-long-cpu", "firenet-skip-cpu", "firenet-3d-cpu", "firenet-3d-skip-cpu", "e2vid8-3d-cpu", "firenet-3d-clean-a-cpu", "firenet-3d-clean-b-cpu", "firenet-3d-clean-c-cpu", "firenet-3d-clean-d-cpu", "firenet-3d-clean-cpu", "firenet-3d-clean-fine-cpu", "smoke", "smoke-hpf", "smoke-skip", "smoke-3d", "smoke-soup"] = "firenet-3d-cpu"  # recipe: firenet-3d-cpu the shipped general network's, firenet-3d-clean-cpu (a soup: stages a-d and their average) the clean network's (asyncevgs/e2v/weights/MODEL_CARD.md)
+    preset: Literal["firenet-cpu", "firenet-hpf-cpu", "firenet-hpf-long-cpu", "firenet-skip-cpu", "firenet-3d-cpu", "firenet-3d-skip-cpu", "e2vid8-3d-cpu", "firenet-3d-clean-a-cpu", "firenet-3d-clean-b-cpu", "firenet-3d-clean-c-cpu", "firenet-3d-clean-d-cpu", "firenet-3d-clean-cpu", "firenet-3d-clean-fine-cpu", "firenet-3d-clean-wide-cpu", "smoke", "smoke-hpf", "smoke-skip", "smoke-3d", "smoke-soup"] = "firenet-3d-cpu"  # recipe: firenet-3d-cpu the shipped general network's, firenet-3d-clean-cpu (a soup: stages a-d and their average) the clean network's (asyncevgs/e2v/weights/MODEL_CARD.md)
     iterations: int | None = None  # override the preset's optimiser steps (changes the schedule)
     stop_after: int | None = None  # stop after this many steps of the schedule (same weights as the full run there)
     seed: int = 0  # data, initialisation and batch order

@@ -7,7 +7,8 @@ sequences trained in chunks; ``firenet-3d-cpu``: ``firenet-hpf-cpu`` fine-tuned 
 ``data3d.py``; ``firenet-3d-clean-{a,b,c,d}-cpu``: its weights fine-tuned on clean scenes only, the
 clean network's stages, trained and averaged in one command by the soup ``firenet-3d-clean-cpu``,
 ``soup.py``; ``firenet-3d-clean-fine-cpu``: that soup fine-tuned on clean scenes plus scenes of
-``clutter-fine``, rooms with fine regular structure; see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
+``clutter-fine``, rooms with fine regular structure; ``firenet-3d-clean-wide-cpu``: the same run with the
+network widened to 32 channels, ``widen.py``; see ``weights/MODEL_CARD.md``): a pool of simulated 64x64
 sequences of 16 count-windows each (``data.py``: still pictures and procedural textures, random smooth
 affine motion, C ~ N(0.18, 0.03), half clean / half v2e-noisy), random flips and 90-degree turns,
 FireNet (38k parameters, sigmoid output), Adam with cosine decay, back-propagation through the whole
@@ -40,6 +41,7 @@ from asyncevgs.e2v.data import SequenceConfig, make_dataset
 from asyncevgs.e2v.data3d import SceneSetConfig, make_scene_dataset
 from asyncevgs.e2v.metrics import affine_fit, frame_scores, ssim, to_display
 from asyncevgs.e2v.models import E2VIDConfig, E2VIDRecurrent, FireNet, FireNetConfig, num_parameters
+from asyncevgs.e2v.widen import widen_to
 from asyncevgs.errors import InputError
 from asyncevgs.fileio import write_json
 
@@ -92,6 +94,9 @@ class TrainConfig:
     seed: int = 0  # seeds data, initialisation and batches
     init: str | None = None  # preset trained first (same seed, same command) whose weights start this run
     init_modules: tuple[str, ...] = ()  # top-level modules taken from the init weights (() = all); the rest keep their fresh init
+    # FireNet init weights narrower than base_channels are widened to it first (widen.py, Net2WiderNet: the
+    # same function); the copied channels' incoming weights get this much noise (relative std) to part them
+    widen_noise: float = 0.05
 
 
 _TRUNK = ("head", "G1", "R1", "G2", "R2")  # FireNet layers below the output
@@ -104,6 +109,10 @@ def _clean_stage(train_scenes: int, iterations: int, lr: float, val_every: int, 
         iterations=iterations, batch=4, chunk=16, lr=lr, warmup=0, val_every=val_every, init=init,
     )
 
+_FINE = replace(  # round 9's run (see PRESETS)
+    _clean_stage(48, 1000, 1e-4, 250, "firenet-3d-clean-cpu"), mix_scenes=SceneSetConfig(preset="clutter-fine", seq_windows=256, noise="clean"),
+    mix_train_scenes=32,
+)
 
 PRESETS: dict[str, TrainConfig] = {
     "firenet-cpu": TrainConfig(),  # plain FireNet (voxel grid only), ~35 min on one CPU core
@@ -158,10 +167,10 @@ PRESETS: dict[str, TrainConfig] = {
     # round 9 (issue 4): the soup firenet-3d-clean-cpu (round 6) fine-tuned 1000 steps at 1e-4 on its 48 clean
     # clutter scenes plus 32 clean scenes of clutter-fine (the same rooms with racks of thin boxes, grids of
     # panels and slatted screens: regular fine detail, which clutter rarely shows and the clean network smoothed)
-    "firenet-3d-clean-fine-cpu": replace(
-        _clean_stage(48, 1000, 1e-4, 250, "firenet-3d-clean-cpu"), mix_scenes=SceneSetConfig(preset="clutter-fine", seq_windows=256, noise="clean"),
-        mix_train_scenes=32,
-    ),
+    "firenet-3d-clean-fine-cpu": _FINE,
+    # round 10 (issue 4): the same run with the network widened 16 -> 32 channels (Net2WiderNet from the soup,
+    # widen.py: it starts as the shipped clean network); does capacity help where data did not?
+    "firenet-3d-clean-wide-cpu": replace(_FINE, base_channels=32),
     "smoke": TrainConfig(
         train_sequences=4, val_sequences=2, data=SequenceConfig(width=32, height=32, num_windows=5), iterations=3, batch=2, val_every=2, warmup=1,
         loss=LossConfig(burn_in=1),
@@ -419,6 +428,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     t_data = time.time() - t_start
     model = build(cfg)
     if init_info is not None:
+        init_model, init_info["widened_from"] = widen_to(init_model, model, torch.Generator().manual_seed(cfg.seed), cfg.widen_noise)
         _load_init(model, init_model.state_dict(), cfg.init_modules, init_checkpoint)
         init_info["modules"] = list(cfg.init_modules) or "all"
         model.train()
