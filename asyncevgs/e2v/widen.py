@@ -23,12 +23,12 @@ def channel_map(old: int, new: int, generator: torch.Generator) -> torch.Tensor:
     return torch.cat([torch.arange(old), torch.randint(0, old, (new - old,), generator=generator)])
 
 
-def widen_firenet(model: FireNet, channels: int, generator: torch.Generator | None = None, noise: float = 0.01) -> FireNet:
+def widen_firenet(model: FireNet, channels: int, generator: torch.Generator | None = None, noise: float = 0.05) -> FireNet:
     """A FireNet of width ``channels`` that computes what ``model`` does (up to ``noise``).
 
     ``noise``: std of the noise added to the copies' incoming weights, relative to each tensor's std
-    (0: the exact same function, up to float rounding). The residual output (``hpf_skip``) is not
-    supported: its correction path is zero at the start, so there is nothing to keep."""
+    (0: the exact same function, up to float rounding; 0.05 is ``TrainConfig.widen_noise``'s default).
+    The residual output (``hpf_skip``) is not supported: its gate and skip parameters are not mapped."""
     if not isinstance(model, FireNet):
         raise InputError(f"widening is for FireNet, got {type(model).__name__}")
     if model.cfg.hpf_skip:
