@@ -59,6 +59,8 @@ RESULTS = REPO / "bench" / "results"
 CUTOFFS_HZ = (0.0, 0.1, 0.3, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
 PRESETS_3D = ("room", "desk", "street", "shelf")
 SEED_3D = 7000  # first held-out 3D scene seed
+# issue 4's goals per report section: learned SSIM >= tuned hpf + this
+GOALS = {"synth_clean": 0.05, "synth_realistic": 0.10, "scenes_clean": 0.05, "scenes_realistic": 0.10, "scenes3d_clean": 0.05, "scenes3d_realistic": 0.10}
 
 
 @dataclass
@@ -375,22 +377,21 @@ def main(args: Args) -> int:
     (RESULTS / f"{args.name}.json").write_text(json.dumps(report, indent=2) + "\n")
 
     print(f"\n{'data':<22} {'learned SSIM':>12} {'hpf tuned':>10} {'(cutoff)':>9} {'raw int.':>9} {'oracle':>7} {'gap':>7} {'goal':>5} | {'MSE learned':>11} {'hpf':>8} {'raw':>8} | {'struct L/H/R':>17}")
-    for key, goal in (("synth_clean", 0.05), ("synth_realistic", 0.10), ("scenes_clean", 0.05), ("scenes_realistic", 0.10),
-                      ("scenes3d_clean", 0.05), ("scenes3d_realistic", 0.10)):  # fmt: skip
+    for key, goal in GOALS.items():
         if key not in report:
             continue
         r = report[key]
         gap = r["learned"]["ssim"] - r["hpf_tuned"]["ssim"]
-        oracle = f"{r['oracle_exact_log_hpf']['best']['ssim']:>7.4f}" if "oracle_exact_log_hpf" in r else f"{'-':>7}"
+        oracle = f"{r['oracle_exact_log_hpf']['best']['ssim']:>7.4f}"
         print(f"{key:<22} {r['learned']['ssim']:>12.4f} {r['hpf_tuned']['ssim']:>10.4f} {r['hpf_best_cutoff_hz']:>7.1f}Hz {r['raw_integration']['ssim']:>9.4f} {oracle} {gap:>+7.3f} {'met' if gap >= goal else 'NOT':>5} | "
               f"{r['learned']['mse']:>11.5f} {r['hpf_tuned']['mse']:>8.5f} {r['raw_integration']['mse']:>8.5f} | "
               f"{r['structure_ssim']['learned']:.3f}/{r['structure_ssim']['hpf_tuned']:.3f}/{r['structure_ssim']['raw_integration']:.3f}")  # fmt: skip
-    for key in ("synth_clean", "synth_realistic", "scenes_clean", "scenes_realistic", "scenes3d_clean", "scenes3d_realistic"):
+    for key, goal in GOALS.items():
         if key in report:
             o = report[key]["oracle_exact_log_hpf"]
-            goal = report[key]["hpf_tuned"]["ssim"] + (0.05 if key.endswith("clean") else 0.10)
+            target = report[key]["hpf_tuned"]["ssim"] + goal
             print(f"{key} oracle (not a method): hpf on the true log intensity at the GT frames, no events: SSIM {o['best']['ssim']:.4f} at {o['best_cutoff_hz']:g} Hz"
-                  f" (the goal asks for {goal:.4f})")
+                  f" (the goal asks for {target:.4f})")
     for key in ("scenes3d_clean", "scenes3d_realistic"):
         if key in report:
             r = report[key]
@@ -400,7 +401,7 @@ def main(args: Args) -> int:
                 tag = "" if g is None else f"   gate: {g['choice']} ({g['spread_ratio']:.2f})" + (f", general network {g['general_ssim']:.4f}" if "general_ssim" in g else "") + (
                     f", clean unblended {g['clean_unfused_ssim']:.4f}" if "clean_unfused_ssim" in g else "")
                 print(f"  {name:<28} {a:.4f} / {b:.4f}{tag}")
-    for key in ("synth_clean", "synth_realistic", "scenes_clean", "scenes_realistic", "scenes3d_clean", "scenes3d_realistic"):
+    for key in GOALS:
         if "gate" in report.get(key, {}):
             ch = [g["choice"] for g in report[key]["gate"]]
             print(f"noise gate, {key}: {ch.count('clean')} of {len(ch)} streams to the clean network")
