@@ -38,7 +38,8 @@ sys.path.insert(0, str(REPO / "bench"))
 import e2v as B  # noqa: E402
 
 from asyncevgs.e2v.checkpoint import SHIPPED_WEIGHTS, load_checkpoint, save_checkpoint  # noqa: E402
-from asyncevgs.e2v.train import _TRUNK, LossConfig, cosine_lr, optimise  # noqa: E402
+from asyncevgs.e2v.presets import _TRUNK, LossConfig  # noqa: E402
+from asyncevgs.e2v.train import cosine_lr, optimise  # noqa: E402
 
 
 @dataclass
@@ -95,7 +96,7 @@ def initial_model(a: Args) -> torch.nn.Module:
         return init
     if a.skip not in ("trunk", "voxel"):
         raise ValueError(f"skip must be off | trunk | voxel, got {a.skip!r}")
-    from asyncevgs.e2v.models import FireNet, FireNetConfig
+    from asyncevgs.e2v.models import FireNet
 
     if not isinstance(init, FireNet) or not init.cfg.hpf_inputs:
         raise ValueError(f"{a.init}: skip needs FireNet weights with hpf inputs")

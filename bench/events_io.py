@@ -25,7 +25,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from asyncevgs.events import EventWriter, Events, open_events  # noqa: E402
-from asyncevgs.events.evt3_encode import evt3_header  # noqa: E402
 
 W, H = 1280, 720
 

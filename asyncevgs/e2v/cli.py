@@ -72,7 +72,8 @@ class Train:
 
     def run(self) -> int:
         from asyncevgs.e2v.soup import SOUPS, soup_stages, train_soup
-        from asyncevgs.e2v.train import PRESETS, parse_stage_checkpoints, stages, train
+        from asyncevgs.e2v.presets import PRESETS
+        from asyncevgs.e2v.train import parse_stage_checkpoints, stages, train
 
         chain = soup_stages(SOUPS[self.preset]) if self.preset in SOUPS else stages(self.preset)
         given = parse_stage_checkpoints(self.stage_checkpoint, chain)

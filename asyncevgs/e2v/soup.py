@@ -17,7 +17,8 @@ from pathlib import Path
 import torch
 
 from asyncevgs.e2v.checkpoint import average_checkpoints, save_checkpoint
-from asyncevgs.e2v.train import PRESETS, build, evaluate, init_stage, stages, train_preset, validation_set
+from asyncevgs.e2v.presets import PRESETS
+from asyncevgs.e2v.train import build, evaluate, init_stage, stages, train_preset, validation_set
 from asyncevgs.errors import InputError
 from asyncevgs.fileio import write_json
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numba
-import numpy as np
 
 OK, BAD_X, BAD_Y, BAD_ORDER = 0, 1, 2, 3
 

@@ -93,7 +93,8 @@ def test_not_a_scene_folder(tmp_path):
 
 
 def test_train_on_3d_scenes(tmp_path):
-    from asyncevgs.e2v.train import PRESETS, train
+    from asyncevgs.e2v.presets import PRESETS
+    from asyncevgs.e2v.train import train
 
     log = train(PRESETS["smoke-3d"], tmp_path / "a", progress=False, scene_cache=tmp_path / "cache")
     assert np.isfinite(log["val"][-1]["ssim"]) and (tmp_path / "a" / "model.pt").exists()
@@ -105,7 +106,8 @@ def test_train_on_3d_scenes(tmp_path):
 def test_3d_training_needs_scene_counts(tmp_path):
     import dataclasses
 
-    from asyncevgs.e2v.train import PRESETS, train
+    from asyncevgs.e2v.presets import PRESETS
+    from asyncevgs.e2v.train import train
 
     with pytest.raises(InputError, match="train_scenes and val_scenes"):
         train(dataclasses.replace(PRESETS["smoke-3d"], val_scenes=0), tmp_path, progress=False)

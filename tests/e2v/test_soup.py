@@ -10,7 +10,7 @@ import torch
 
 from asyncevgs.e2v.checkpoint import average_checkpoints, load_checkpoint
 from asyncevgs.e2v.soup import SOUPS, SoupRecipe, train_soup
-from asyncevgs.e2v.train import PRESETS
+from asyncevgs.e2v.presets import PRESETS
 from asyncevgs.errors import InputError
 
 

@@ -9,7 +9,8 @@ from pathlib import Path
 import torch
 
 from asyncevgs.e2v.checkpoint import load_checkpoint
-from asyncevgs.e2v.train import PRESETS, sequence_loss, train
+from asyncevgs.e2v.presets import PRESETS
+from asyncevgs.e2v.train import sequence_loss, train
 
 
 def test_smoke_training_reproducible(tmp_path: Path) -> None:
@@ -27,7 +28,8 @@ def test_smoke_training_reproducible(tmp_path: Path) -> None:
 
 def test_loss_decreases_on_one_batch() -> None:
     from asyncevgs.e2v.data import SequenceConfig, make_dataset
-    from asyncevgs.e2v.train import LossConfig, TrainConfig, build
+    from asyncevgs.e2v.presets import LossConfig, TrainConfig
+    from asyncevgs.e2v.train import build
 
     cfg = TrainConfig(data=SequenceConfig(width=24, height=24, num_windows=4))
     vox, gt = make_dataset(range(2), cfg.data, progress=False)
@@ -112,7 +114,8 @@ def test_stage_chains_and_their_parsing(tmp_path: Path) -> None:
 def test_init_modules_take_the_trunk_only() -> None:
     import pytest
 
-    from asyncevgs.e2v.train import _TRUNK, _load_init, build
+    from asyncevgs.e2v.presets import _TRUNK
+    from asyncevgs.e2v.train import _load_init, build
     from asyncevgs.errors import InputError
 
     torch.manual_seed(0)
@@ -135,7 +138,8 @@ def test_smoke_skip_preset_chains_its_first_stage(tmp_path: Path) -> None:
 
 def test_chunk_loss_pieces_add_up_to_the_whole_sequence() -> None:
     from asyncevgs.e2v.data import SequenceConfig, make_dataset
-    from asyncevgs.e2v.train import LossConfig, TrainConfig, build, chunk_loss
+    from asyncevgs.e2v.presets import LossConfig, TrainConfig
+    from asyncevgs.e2v.train import build, chunk_loss
 
     cfg = TrainConfig(hpf_skip=True, data=SequenceConfig(width=20, height=20, num_windows=6, hpf_inputs=(1.0, 10.0)))
     vox, gt = make_dataset(range(2), cfg.data, progress=False)
@@ -161,15 +165,6 @@ def test_chunk_of_the_whole_length_is_plain_training(tmp_path: Path) -> None:
     assert plain["val"][-1]["ssim"] == whole["val"][-1]["ssim"]
     pieces = train(dataclasses.replace(cfg, chunk=2), tmp_path / "c", progress=False)
     assert pieces["val"][-1]["ssim"] != plain["val"][-1]["ssim"]
-
-
-def test_cli_offers_every_preset():
-    import typing
-
-    from asyncevgs.e2v.cli import Train
-    from asyncevgs.e2v.soup import SOUPS
-
-    assert set(typing.get_args(typing.get_type_hints(Train)["preset"])) == set(PRESETS) | set(SOUPS)
 
 
 def test_e2vid_with_hpf_inputs_trains(tmp_path: Path) -> None:

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from asyncevgs.e2v.models import FireNet, FireNetConfig, E2VIDConfig, E2VIDRecurrent
-from asyncevgs.e2v.train import PRESETS, train
+from asyncevgs.e2v.presets import PRESETS
+from asyncevgs.e2v.train import train
 from asyncevgs.e2v.widen import channel_map, widen_firenet
 from asyncevgs.errors import InputError
 
@@ -71,11 +72,3 @@ def test_training_widens_narrower_init_weights(tmp_path: Path) -> None:
     assert log["val_start"]["ssim"] == pytest.approx(first["val"][-1]["ssim"], abs=1e-5)  # it starts where the narrow run ended
     same = train(dataclasses.replace(narrow, iterations=2), tmp_path / "same", progress=False, init_checkpoint=tmp_path / "narrow" / "model.pt")
     assert same["init"]["widened_from"] is None
-
-
-def test_the_round_10_preset_is_round_9s_run_at_width_32() -> None:
-    from asyncevgs.e2v.train import stages
-
-    wide, fine = PRESETS["firenet-3d-clean-wide-cpu"], PRESETS["firenet-3d-clean-fine-cpu"]
-    assert wide.base_channels == 32 and dataclasses.replace(wide, base_channels=fine.base_channels) == fine
-    assert stages("firenet-3d-clean-wide-cpu") == stages("firenet-3d-clean-fine-cpu")

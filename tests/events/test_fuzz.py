@@ -29,7 +29,7 @@ def _seed_files() -> dict[str, bytes]:
         np.savez(d / "a.npz", x=_EV.x, y=_EV.y, t=_EV.t, p=_EV.p)
         with zipfile.ZipFile(d / "a.zip", "w") as z:
             z.writestr("e.txt", encode_rpg_text(_EV.x, _EV.y, _EV.t, _EV.p, W, H))
-        out = {f"evt3.raw": (d / "a.raw").read_bytes(), "ours.h5": (d / "a.h5").read_bytes(),
+        out = {"evt3.raw": (d / "a.raw").read_bytes(), "ours.h5": (d / "a.h5").read_bytes(),
                "a.npz": (d / "a.npz").read_bytes(), "a.zip": (d / "a.zip").read_bytes()}
     out["evt2.raw"] = raw_header("EVT2", W, H) + encode_evt2(_EV.x, _EV.y, _EV.t, _EV.p)
     out["evt21.raw"] = raw_header("EVT21", W, H) + encode_evt21(_EV.x, _EV.y, _EV.t, _EV.p)
