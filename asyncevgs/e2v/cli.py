@@ -64,6 +64,7 @@ class Train:
     stop_after: int | None = None  # stop after this many steps of the schedule (same weights as the full run there)
     seed: int = 0  # data, initialisation and batch order
     threads: int = 1  # torch CPU threads and data-simulation processes
+    device: Literal["cpu", "cuda"] = "cpu"  # where the network trains (every stage of the recipe); cuda needs a GPU and a CUDA build of torch; only cpu runs repeat bit for bit
     init_checkpoint: Path | None = None  # for presets with a first stage (a soup: its common start) start from this result of it instead of training it
     # NAME=PATH [NAME=PATH ...]: use PATH as the result of stage NAME of the recipe's chain instead of training
     # it, e.g. firenet-3d-cpu=asyncevgs/e2v/weights/firenet_asyncevgs.pt (the shipped general network)
@@ -81,10 +82,10 @@ class Train:
             if self.iterations is not None or self.stop_after is not None:
                 raise InputError(f"--iterations and --stop-after do not apply to {self.preset}, a soup of fixed runs (asyncevgs/e2v/soup.py)")
             log = train_soup(SOUPS[self.preset], self.out, self.seed, self.threads, init_checkpoint=self.init_checkpoint, scene_cache=self.scene_cache,
-                             stage_checkpoints=given)  # fmt: skip
+                             stage_checkpoints=given, device=self.device)  # fmt: skip
             print(f"trained a soup of {len(log['members'])} runs in {log['train_seconds']:.0f} s; held-out SSIM {log['val'][-1]['ssim']:.4f}; wrote {self.out / 'model.pt'}")
             return 0
-        cfg = dataclasses.replace(PRESETS[self.preset], seed=self.seed, threads=self.threads)
+        cfg = dataclasses.replace(PRESETS[self.preset], seed=self.seed, threads=self.threads, device=self.device)
         if self.iterations is not None:
             if self.iterations <= 0:
                 raise InputError(f"--iterations must be positive, got {self.iterations}")

@@ -67,6 +67,9 @@ class TrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     val_every: int = 100  # steps between held-out evaluations
     threads: int = 1  # torch CPU threads and data-simulation processes (the machines are shared)
+    # where the network trains: cuda needs a CUDA build of torch and a GPU (the data pool stays in host memory,
+    # each batch moves per step); only cpu runs are bit-for-bit repeatable
+    device: Literal["cpu", "cuda"] = "cpu"
     seed: int = 0  # seeds data, initialisation and batches
     init: str | None = None  # preset trained first (same seed, same command) whose weights start this run
     init_modules: tuple[str, ...] = ()  # top-level modules taken from the init weights (() = all); the rest keep their fresh init

@@ -52,10 +52,10 @@ def _sha256(path: Path) -> str:
 
 def train_soup(recipe: SoupRecipe, out_dir: str | Path, seed: int = 0, threads: int = 1, progress: bool = True,
                init_checkpoint: str | Path | None = None, scene_cache: str | Path | None = None,
-               stage_checkpoints: dict[str, Path] | None = None) -> dict:  # fmt: skip
+               stage_checkpoints: dict[str, Path] | None = None, device: str = "cpu") -> dict:  # fmt: skip
     """Train ``recipe`` into ``out_dir``: ``init/`` (unless ``init_checkpoint`` holds its result),
     ``member<i>/`` per member, and ``model.pt`` (their mean) + ``train_log.json``; returns the log.
-    ``seed`` and ``threads`` apply to every stage; ``scene_cache`` and ``stage_checkpoints`` (results of
+    ``seed``, ``threads`` and ``device`` apply to every stage; ``scene_cache`` and ``stage_checkpoints`` (results of
     the init's own stages, or of the init itself) as in :func:`train.train`. The log's ``val`` is the
     mean's score on the first member's held-out set (each member's own is in ``members``)."""
     for name in (recipe.init, *(m for m, _ in recipe.members)):
@@ -73,12 +73,12 @@ def train_soup(recipe: SoupRecipe, out_dir: str | Path, seed: int = 0, threads: 
     out_dir = Path(out_dir)
     t_start = time.time()
 
-    init_checkpoint, init_info = init_stage(recipe.init, out_dir, seed, threads, progress, scene_cache, init_checkpoint, stage_checkpoints)
+    init_checkpoint, init_info = init_stage(recipe.init, out_dir, seed, threads, progress, scene_cache, init_checkpoint, stage_checkpoints, device=device)
     members = []
     for i, (name, stop_after) in enumerate(recipe.members):
         print(f"[e2v train] soup member {i + 1}/{len(recipe.members)}: {name}" + (f", stopped after {stop_after} steps" if stop_after else ""),
               file=sys.stderr, flush=True)  # fmt: skip
-        log = train_preset(name, out_dir / f"member{i}", seed, threads, progress, scene_cache, stop_after=stop_after, init_checkpoint=init_checkpoint)
+        log = train_preset(name, out_dir / f"member{i}", seed, threads, progress, scene_cache, device, stop_after=stop_after, init_checkpoint=init_checkpoint)
         path = out_dir / f"member{i}" / "model.pt"
         members.append({"preset": name, "stop_after": stop_after, "file": str(path), "sha256": _sha256(path), "val": log["val"][-1],
                         "train_seconds": log["train_seconds"]})  # fmt: skip

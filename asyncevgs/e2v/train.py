@@ -99,14 +99,15 @@ def _detach(x: Any) -> Any:
 def evaluate(model: torch.nn.Module, vox: np.ndarray, gt: np.ndarray, burn_in: int) -> dict[str, float]:
     """Mean SSIM / MSE (evaluation protocol of ``metrics.frame_scores``) over windows >= burn_in."""
     model.eval()
+    dev = next(model.parameters()).device
     ss, ms = [], []
     for i in range(vox.shape[0]):
         state = None
         outs = []
         for k in range(vox.shape[1]):
-            out, state = model(torch.from_numpy(vox[i, k][None].astype(np.float32)), state)
+            out, state = model(torch.from_numpy(vox[i, k][None].astype(np.float32)).to(dev), state)
             outs.append(out[0, 0])
-        o = torch.stack(outs)[burn_in:]
+        o = torch.stack(outs)[burn_in:].cpu()
         s, m = frame_scores(o, torch.from_numpy(gt[i, burn_in:].astype(np.float32)))
         ss.append(s.mean().item())
         ms.append(m.mean().item())
@@ -135,13 +136,13 @@ def cosine_lr(peak: float, warmup: int, iterations: int) -> Callable[[int], floa
 
 
 def optimise(model: torch.nn.Module, vox16: torch.Tensor, gt: torch.Tensor, steps: int, lr_at: Callable[[int], float], batch: int, chunk: int,
-             lc: LossConfig, g: torch.Generator) -> Iterator[tuple[int, float]]:
+             lc: LossConfig, g: torch.Generator, device: torch.device | str = "cpu") -> Iterator[tuple[int, float]]:
     """Adam steps over a pool of sequences; yields (step, loss) after each.
 
     vox16 [S, T, C, H, W] (float16 to halve memory), gt [S, T, H, W] linear. Each step draws ``batch``
     sequences (random flip / turn, ``g``) and runs them whole, or, with 0 < ``chunk`` < T, their next
     ``chunk`` windows with the recurrent state carried over (truncated BPTT; a new batch when they end).
-    Gradients are clipped to norm 1."""
+    Gradients are clipped to norm 1. The pool stays where it is; each batch moves to ``device`` (the model's)."""
     opt = torch.optim.Adam(model.parameters(), lr=lr_at(0))
     T = vox16.shape[1]
     chunk = chunk if 0 < chunk < T else T
@@ -151,7 +152,7 @@ def optimise(model: torch.nn.Module, vox16: torch.Tensor, gt: torch.Tensor, step
             pg["lr"] = lr_at(step)
         if pos == 0:  # a new batch of sequences
             idx = torch.randint(0, vox16.shape[0], (batch,), generator=g)
-            vox, gtb = _augment(vox16[idx].float(), gt[idx], g)
+            vox, gtb = _augment(vox16[idx].to(device).float(), gt[idx].to(device), g)
             state = prev = None
         loss, state, prev = chunk_loss(model, vox[:, pos : pos + chunk], gtb[:, pos : pos + chunk], lc, state, prev,
                                        burn_in=lc.burn_in if pos == 0 else 0)  # fmt: skip
@@ -223,6 +224,18 @@ def parse_stage_checkpoints(items: tuple[str, ...] | list[str], chain: list[str]
     return out
 
 
+def training_device(name: str) -> torch.device:
+    """``TrainConfig.device`` as a torch device, with a clear error where it is not there."""
+    if name == "cpu":
+        return torch.device("cpu")
+    elif name == "cuda":
+        if not torch.cuda.is_available():
+            raise InputError("device 'cuda' asked for, but this torch sees no CUDA GPU (torch.cuda.is_available() is False); train with device 'cpu'")
+        return torch.device("cuda")
+    else:
+        raise InputError(f"unknown training device {name!r} (cpu | cuda)")
+
+
 def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_after: int | None = None, init_checkpoint: str | Path | None = None,
           scene_cache: str | Path | None = None, stage_checkpoints: dict[str, Path] | None = None) -> dict:  # fmt: skip
     """Simulate the data, train, write ``model.pt`` and ``train_log.json`` into ``out_dir``; return the log.
@@ -247,11 +260,13 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
         raise InputError(f"3D-scene training needs train_scenes and val_scenes > 0 and a seed in 0..8, got {cfg.train_scenes}, {cfg.val_scenes}, {cfg.seed}")
     if stop_after is not None and not 0 < stop_after <= cfg.iterations:
         raise InputError(f"stop_after must be in 1..{cfg.iterations}, got {stop_after}")
+    device = training_device(cfg.device)
     init_info: dict | None = None
     if cfg.init is not None or init_checkpoint is not None:
         from asyncevgs.e2v.checkpoint import load_checkpoint
 
-        init_checkpoint, init_info = init_stage(cfg.init, out_dir, cfg.seed, cfg.threads, progress, scene_cache, init_checkpoint, stage_checkpoints)
+        init_checkpoint, init_info = init_stage(cfg.init, out_dir, cfg.seed, cfg.threads, progress, scene_cache, init_checkpoint, stage_checkpoints,
+                                                device=cfg.device)  # fmt: skip
         init_model = load_checkpoint(init_checkpoint)
     steps = cfg.iterations if stop_after is None else stop_after
     from tqdm import tqdm
@@ -282,6 +297,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
         _load_init(model, init_model.state_dict(), cfg.init_modules, init_checkpoint)
         init_info["modules"] = list(cfg.init_modules) or "all"
         model.train()
+    model.to(device)
     g = torch.Generator().manual_seed(cfg.seed)
     log: dict = {"config": asdict(cfg), "num_parameters": num_parameters(model), "data_seconds": t_data, "pool_sequences": int(tr_vox16.shape[0]),
                  "init": init_info, "val": [], "loss": []}  # fmt: skip
@@ -291,7 +307,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     bar = tqdm(total=steps, desc="training", disable=not progress, file=sys.stderr)
     running = None
     schedule = cosine_lr(cfg.lr, cfg.warmup, cfg.iterations)
-    for step, loss_value in optimise(model, tr_vox16, tr_gt_t, steps, schedule, cfg.batch, cfg.chunk, cfg.loss, g):
+    for step, loss_value in optimise(model, tr_vox16, tr_gt_t, steps, schedule, cfg.batch, cfg.chunk, cfg.loss, g, device):
         bar.update(1)
         running = loss_value if running is None else 0.95 * running + 0.05 * loss_value
         if step % 10 == 0:
@@ -316,9 +332,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
 
 
 def init_stage(name: str | None, out_dir: str | Path, seed: int, threads: int, progress: bool = True, scene_cache: str | Path | None = None,
-               init_checkpoint: str | Path | None = None, stage_checkpoints: dict[str, Path] | None = None) -> tuple[Path, dict]:  # fmt: skip
+               init_checkpoint: str | Path | None = None, stage_checkpoints: dict[str, Path] | None = None, device: str = "cpu") -> tuple[Path, dict]:  # fmt: skip
     """The weights a run starts from: ``init_checkpoint``, else ``stage_checkpoints[name]``, else stage ``name``
-    (a preset or a soup, ``soup.SOUPS``) trained into ``out_dir/init`` with this seed and thread count.
+    (a preset or a soup, ``soup.SOUPS``) trained into ``out_dir/init`` with this seed, thread count and device.
     Returns the file and its log entry (preset, trained_here, seconds or checkpoint, sha256)."""
     import hashlib
 
@@ -330,9 +346,9 @@ def init_stage(name: str | None, out_dir: str | Path, seed: int, threads: int, p
 
         t = time.time()
         if name in SOUPS:
-            train_soup(SOUPS[name], Path(out_dir) / "init", seed, threads, progress, scene_cache=scene_cache, stage_checkpoints=stage_checkpoints)
+            train_soup(SOUPS[name], Path(out_dir) / "init", seed, threads, progress, scene_cache=scene_cache, stage_checkpoints=stage_checkpoints, device=device)
         elif name in PRESETS:
-            train_preset(name, Path(out_dir) / "init", seed, threads, progress, scene_cache, stage_checkpoints=stage_checkpoints)
+            train_preset(name, Path(out_dir) / "init", seed, threads, progress, scene_cache, stage_checkpoints=stage_checkpoints, device=device)
         else:
             raise InputError(f"unknown init preset {name!r}")
         init_checkpoint = Path(out_dir) / "init" / "model.pt"
@@ -344,10 +360,10 @@ def init_stage(name: str | None, out_dir: str | Path, seed: int, threads: int, p
 
 
 def train_preset(name: str, out_dir: str | Path, seed: int, threads: int, progress: bool = True, scene_cache: str | Path | None = None,
-                 **kwargs: Any) -> dict:  # fmt: skip
-    """:func:`train` on preset ``name`` with this seed and thread count; ``scene_cache`` reaches it only if it
-    trains on 3D scenes (a chain of stages mixes planar and 3D presets). ``kwargs``: the rest of :func:`train`'s."""
-    cfg = replace(PRESETS[name], seed=seed, threads=threads)
+                 device: str = "cpu", **kwargs: Any) -> dict:  # fmt: skip
+    """:func:`train` on preset ``name`` with this seed, thread count and device; ``scene_cache`` reaches it only if
+    it trains on 3D scenes (a chain of stages mixes planar and 3D presets). ``kwargs``: the rest of :func:`train`'s."""
+    cfg = replace(PRESETS[name], seed=seed, threads=threads, device=device)
     return train(cfg, out_dir, progress, scene_cache=scene_cache if cfg.scenes is not None else None, **kwargs)
 
 

@@ -6,6 +6,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+import pytest
 import torch
 
 from asyncevgs.e2v.checkpoint import load_checkpoint
@@ -24,6 +25,31 @@ def test_smoke_training_reproducible(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "a" / "train_log.json").read_text())["num_parameters"] == log_a["num_parameters"]
     log_c = train(dataclasses.replace(cfg, seed=1), tmp_path / "c", progress=False)
     assert log_c["val"][-1]["ssim"] != log_a["val"][-1]["ssim"]
+
+
+def test_a_missing_training_device_is_a_clear_error_before_any_work(tmp_path: Path) -> None:
+    from asyncevgs.errors import InputError
+
+    with pytest.raises(InputError, match="unknown training device"):
+        train(dataclasses.replace(PRESETS["smoke"], device="tpu"), tmp_path / "x", progress=False)  # type: ignore[arg-type]
+    if not torch.cuda.is_available():
+        with pytest.raises(InputError, match="no CUDA GPU"):
+            train(dataclasses.replace(PRESETS["smoke-skip"], device="cuda"), tmp_path / "y", progress=False)  # a chain: refused before its first stage
+        from asyncevgs.cli import main
+
+        for preset in ("smoke", "smoke-soup"):  # the CLI passes --device to presets and to every run of a soup
+            assert main(["e2v", "train", "--preset", preset, "--device", "cuda", "--out", str(tmp_path / "y")]) == 1
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+
+
+@pytest.mark.gpu
+def test_training_on_cuda_follows_the_cpu_run(tmp_path: Path) -> None:
+    cfg = dataclasses.replace(PRESETS["smoke-hpf"], iterations=4, val_every=2)
+    cpu = train(cfg, tmp_path / "cpu", progress=False)
+    gpu = train(dataclasses.replace(cfg, device="cuda"), tmp_path / "gpu", progress=False)
+    assert [v["ssim"] for v in gpu["val"]] == pytest.approx([v["ssim"] for v in cpu["val"]], abs=2e-3)
+    sd = load_checkpoint(tmp_path / "gpu" / "model.pt").state_dict()  # saved on the CPU, loadable here
+    assert all(t.device.type == "cpu" for t in sd.values())
 
 
 def test_loss_decreases_on_one_batch() -> None:
