@@ -29,7 +29,31 @@ class DefaultStrategyFixed(DefaultStrategy):
 
     The reset (opacities clamped to ``2 * prune_opa`` post-sigmoid, their Adam state zeroed) happens
     only while ``step < refine_stop_iter``, as in upstream gsplat.
+
+    ``cap_max`` (0: none) bounds growth: when duplicating and splitting every Gaussian above
+    ``grow_grad2d`` would pass the cap, only those with the highest mean gradients grow (each one
+    adds one Gaussian), so a CPU run's cost stays bounded. Pruning is unchanged.
     """
+
+    cap_max: int = 0
+
+    def _grow_gs(self, params, optimizers, state, step):  # type: ignore[override]
+        if self.cap_max <= 0:
+            return super()._grow_gs(params, optimizers, state, step)
+        budget = self.cap_max - len(params["means"])
+        if budget <= 0:
+            return 0, 0
+        grads = state["grad2d"] / state["count"].clamp_min(1)
+        high = grads[grads > self.grow_grad2d]
+        if len(high) <= budget:
+            return super()._grow_gs(params, optimizers, state, step)
+        threshold = self.grow_grad2d
+        # the budget-th largest gradient becomes the threshold for this refinement only
+        self.grow_grad2d = float(torch.topk(high, budget + 1).values[-1])
+        try:
+            return super()._grow_gs(params, optimizers, state, step)
+        finally:
+            self.grow_grad2d = threshold
 
     def step_post_backward(
         self,

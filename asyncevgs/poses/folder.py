@@ -1,0 +1,104 @@
+"""The poses folder (SPEC "Contracts"): what every pose backend writes and training reads.
+
+::
+
+    poses/
+      cameras.json     RGB training frames (``file`` relative to the scene, e.g. ``rgb/000003.png``)
+                       and event views (``t_us``, ``file`` relative to this folder)
+      event_frames/    the E2V PNGs used as event views
+      points.ply       initial points: x, y, z, red, green, blue, confidence (binary PLY)
+      report.json      which backend ran, counts, timings, the points' provenance
+
+Training reads nothing else about cameras. :func:`load_poses` validates the folder and names the
+file and frame at fault.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from asyncevgs.errors import InputError
+from asyncevgs.scene import frames_of, validate_cameras
+
+
+@dataclass
+class Poses:
+    """A loaded poses folder (paths absolute)."""
+
+    root: Path
+    frames: list[dict[str, Any]]  # cameras.json entries, as on disk
+    points_path: Path
+    report: dict[str, Any]
+
+    def rgb_frames(self) -> list[dict[str, Any]]:
+        return [f for f in self.frames if f["camera"] == "rgb"]
+
+    def event_frames(self) -> list[dict[str, Any]]:
+        return [f for f in self.frames if f["camera"] == "event"]
+
+    def image_path(self, frame: dict[str, Any], scene_root: Path) -> Path:
+        """Absolute path of a frame's image: RGB files live in the scene, event frames here."""
+        base = self.root if frame["camera"] == "event" else scene_root
+        return (base / frame["file"]).resolve()
+
+
+def camera_entry(
+    name: str, camera: str, K: np.ndarray, camera_from_world: np.ndarray, width: int, height: int,
+    file: str, t_us: int | None = None, **extra: Any,
+) -> dict[str, Any]:
+    """One cameras.json frame in the contract's layout (float64 matrices as nested lists)."""
+    e: dict[str, Any] = {
+        "name": name, "camera": camera, "width": int(width), "height": int(height),
+        "K": np.asarray(K, np.float64).tolist(),
+        "camera_from_world": np.asarray(camera_from_world, np.float64).tolist(), "file": file,
+    }
+    if t_us is not None:
+        e["t_us"] = int(t_us)
+    e.update(extra)
+    return e
+
+
+def load_poses(root: str | Path, scene_root: str | Path | None = None) -> Poses:
+    """Read and validate a poses folder; ``scene_root`` (when given) lets RGB ``file`` paths be checked."""
+    root = Path(root).resolve()
+    cam_path = root / "cameras.json"
+    if not root.is_dir():
+        raise InputError("poses folder does not exist", root)
+    if not cam_path.is_file():
+        raise InputError("not a poses folder: cameras.json missing (write one with 'asyncevgs poses')", root)
+    try:
+        obj = json.loads(cam_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"cannot read ({e})", cam_path) from None
+    frames = frames_of(obj, cam_path)
+    problems = []
+    # event files are relative to the poses folder, RGB files to the scene: check each against its base
+    for cam, base in (("event", root), ("rgb", None if scene_root is None else Path(scene_root))):
+        sub = [f for f in frames if isinstance(f, dict) and f.get("camera") == cam]
+        if base is None:
+            sub = [{k: v for k, v in f.items() if k != "file"} for f in sub]
+            base = root
+        problems += validate_cameras(sub, base, "cameras.json")
+    problems += validate_cameras([f for f in frames if not isinstance(f, dict) or f.get("camera") not in ("rgb", "event")], root)
+    names = [f.get("name") for f in frames if isinstance(f, dict)]
+    if len(set(names)) != len(names):
+        problems.append("cameras.json: duplicate frame names")
+    if problems:
+        more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
+        raise InputError("; ".join(problems[:3]) + more, cam_path)
+    if not any(f["camera"] == "rgb" for f in frames):
+        raise InputError("no RGB frames", cam_path)
+    for f in frames:
+        if "file" not in f:
+            raise InputError(f"frame {f['name']!r} has no 'file'", cam_path)
+    pts = root / "points.ply"
+    if not pts.is_file():
+        raise InputError("points.ply missing", root)
+    rep_path = root / "report.json"
+    report = json.loads(rep_path.read_text()) if rep_path.is_file() else {}
+    return Poses(root, frames, pts, report)
