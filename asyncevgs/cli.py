@@ -84,8 +84,9 @@ def main(argv: list[str] | None = None) -> int:
             cmd = tyro.cli(module.COMMAND, args=argv[1:], prog=f"asyncevgs {group}", config=_TYRO_CONFIG)
         return int(cmd.run() or 0)
     except AsyncEvGSError as e:
-        print(f"asyncevgs {group}: error: {e}", file=sys.stderr)
-        return 1
+        code = int(getattr(e, "exit_code", 1))  # 130: stopped on request after saving (e.g. train on Ctrl-C)
+        print(f"asyncevgs {group}: {'stopped' if code == 130 else 'error'}: {e}", file=sys.stderr)
+        return code
     except KeyboardInterrupt:
         print(f"asyncevgs {group}: interrupted", file=sys.stderr)
         return 130

@@ -1,7 +1,8 @@
 """``asyncevgs demo``: run every stage that exists, on the embedded default synthetic scene.
 
-Stages (data flows one way): simulate a capture -> validate the scene folder -> events to frames.
-Stages not built yet (poses, Gaussian training, evaluation) are named as such, not faked.
+Stages (data flows one way): simulate a capture -> validate the scene folder -> events to frames ->
+poses (ground truth; the estimated backends are not built yet) -> train 3dgs (cpu preset) -> evaluate
+on the sharp test views. Stages not built yet are named as such, not faked.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from pathlib import Path
 
 from asyncevgs.errors import InputError
 
-NOT_YET = ("joint poses (VGGT-style)", "Stage 1/2 Gaussian training", "novel-view evaluation")
+NOT_YET = ("poses estimated from the capture (rig / colmap / vggt)", "Stage 2 (event-supervised training, 'ours')")
 
 
 @dataclass
@@ -20,7 +21,8 @@ class Demo:
     """Run the pipeline that exists so far on the default synthetic scene and report each stage.
 
     Writes under --out: scene/ (simulated capture with ground truth), e2v/ (event frames),
-    demo.json (what ran, timings, key numbers).
+    poses/ (GT poses + points), train_3dgs/ (a run folder with metrics.json), demo.json (what ran,
+    timings, key numbers).
     """
 
     out: Path = Path("outputs/demo")
@@ -29,11 +31,15 @@ class Demo:
     """Synthetic scene preset (see 'asyncevgs simulate --list'); 'tiny' runs in seconds."""
     seed: int = 0
     """Seed of the simulated scene (same seed, same result)."""
+    max_steps: int | None = None
+    """Stop training after this many steps of the cpu preset's 1500 (a quicker, weaker demo)."""
     quiet: bool = False
     """No progress bars."""
 
     def run(self) -> int:
-        summary = run_demo(self.out, self.preset, self.seed, progress=not self.quiet)
+        if self.max_steps is not None and self.max_steps <= 0:
+            raise InputError(f"--max-steps must be positive, got {self.max_steps}")
+        summary = run_demo(self.out, self.preset, self.seed, progress=not self.quiet, max_steps=self.max_steps)
         print(f"\ndemo summary written to {self.out / 'demo.json'}")
         for s in summary["stages"]:
             took = f" ({s['seconds']:.0f} s)" if "seconds" in s else ""
@@ -41,7 +47,7 @@ class Demo:
         return 0
 
 
-def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = True) -> dict:
+def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = True, max_steps: int | None = None) -> dict:
     """Run the available stages into ``out``; returns the summary also written to demo.json."""
     from asyncevgs.fileio import write_json
 
@@ -85,6 +91,38 @@ def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = Tr
         return f"{out / 'e2v'}: {r['num_frames']} frames from {r['windows']} windows, {r['frames_per_second']:.1f} windows/s"
 
     stage("events to frames (learned E2V)", e2v_stage)
+
+    from asyncevgs.poses.gt import gt_poses
+
+    def poses_stage() -> str:
+        r = gt_poses(scene, out / "poses", out / "e2v", seed=seed, overwrite=True)
+        return (f"{out / 'poses'}: {r['rgb_frames']} RGB + {r['event_frames']} event views (ground truth), "
+                f"{r['points']['n_points']:,} initial points ({r['points']['method']})")
+
+    stage("poses (gt backend)", poses_stage)
+
+    import dataclasses
+
+    from asyncevgs.train.config import preset as train_preset
+    from asyncevgs.train.run import train_run
+
+    run = out / "train_3dgs"
+
+    def train_stage() -> str:
+        cfg = dataclasses.replace(train_preset("cpu", "3dgs"), seed=seed)
+        r = train_run(scene, out / "poses", run, cfg, overwrite=True, stop_at=max_steps, progress=progress)
+        return f"{run}: {r['steps']} steps, {r['num_gaussians']:,} Gaussians, {r['ms_per_step']:.0f} ms/step"
+
+    stage("train 3dgs (cpu preset)", train_stage)
+
+    from asyncevgs.evaluate.run import evaluate_run
+
+    def eval_stage() -> str:
+        m = evaluate_run(run, scene, progress=progress)
+        return (f"PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.4f} on {len(m['views'])} sharp test views "
+                f"(before test-pose refinement {m['psnr_aligned']:.2f} dB); {run / 'metrics.json'}")
+
+    stage("evaluate (novel views)", eval_stage)
     for name in NOT_YET:
         stages.append({"stage": name, "status": "not yet", "result": "not implemented in this build"})
     summary = {"preset": preset, "seed": seed, "stages": stages}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import tyro
 
@@ -23,10 +24,12 @@ class Eval:
     """The run folder ('asyncevgs train --out')."""
     scene: Path
     """The scene folder with rgb_test/ and gt/cameras.json."""
-    refine_steps: int = 200
-    """Test-pose refinement steps per view (0: none)."""
+    refine_steps: int | None = None
+    """Test-pose refinement steps per view (0: none; default: the protocol's, EvalConfig.refine_steps)."""
     threads: int = 2
     """torch CPU threads."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """Where to render: cuda (gsplat) when a GPU is present, else cpu; or force one."""
     seed: int = 0
     """Unused (evaluation draws nothing at random); kept for the uniform interface."""
     no_progress: bool = False
@@ -35,12 +38,14 @@ class Eval:
     def run(self) -> int:
         from asyncevgs.evaluate.run import EvalConfig, evaluate_run
 
-        if self.refine_steps < 0:
+        if self.refine_steps is not None and self.refine_steps < 0:
             raise InputError(f"--refine-steps must be >= 0, got {self.refine_steps}")
         if self.threads <= 0:
             raise InputError(f"--threads must be positive, got {self.threads}")
-        m = evaluate_run(self.run_dir, self.scene, EvalConfig(refine_steps=self.refine_steps, threads=self.threads,
-                                                              seed=self.seed), progress=not self.no_progress)
+        cfg = EvalConfig(threads=self.threads, seed=self.seed, device=self.device)
+        if self.refine_steps is not None:
+            cfg.refine_steps = self.refine_steps
+        m = evaluate_run(self.run_dir, self.scene, cfg, progress=not self.no_progress)
         lp = "n/a" if m["lpips"] is None else f"{m['lpips']:.4f}"
         print(f"{m['method']}: PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.4f}, LPIPS {lp} on {len(m['views'])} test views "
               f"(before pose refinement: {m['psnr_aligned']:.2f} dB / {m['ssim_aligned']:.4f}); wrote {self.run_dir / 'metrics.json'}")

@@ -37,21 +37,22 @@ from asyncevgs.fileio import write_image, write_json
 class EvalConfig:
     """Evaluation protocol settings (defaults are the project's protocol)."""
 
-    refine_steps: int = 200  # test-pose refinement steps per view (0: none)
+    refine_steps: int = 100  # test-pose refinement steps per view (0: none)
     refine_lr_rotation: float = 2e-3  # Adam rate of the axis-angle delta (radians)
     refine_lr_translation: float = 2e-3  # Adam rate of the translation delta, times the scene scale
     ssim_lambda: float = 0.2  # refinement loss: (1 - a) L1 + a (1 - SSIM)
     threads: int = 2  # torch CPU threads
+    device: str = "auto"  # cpu | cuda | auto (cuda when a GPU is present: rendering then goes to gsplat)
     seed: int = 0  # no randomness is used; kept for the uniform interface
 
 
 def se3_exp(xi: Tensor) -> Tensor:
     """4x4 rigid transform from a 6-vector (axis-angle rotation, translation), differentiable."""
     w, t = xi[:3], xi[3:]
-    z = torch.zeros((), dtype=xi.dtype)
+    z = torch.zeros((), dtype=xi.dtype, device=xi.device)
     skew = torch.stack([torch.stack([z, -w[2], w[1]]), torch.stack([w[2], z, -w[0]]), torch.stack([-w[1], w[0], z])])
     top = torch.cat([torch.linalg.matrix_exp(skew), t[:, None]], dim=1)
-    return torch.cat([top, torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=xi.dtype)], dim=0)
+    return torch.cat([top, torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=xi.dtype, device=xi.device)], dim=0)
 
 
 def load_splats(run: Path) -> tuple[dict[str, Tensor], int]:
@@ -85,9 +86,10 @@ def refine_pose(params, sh_degree, T0: Tensor, K: Tensor, target: Tensor, scale:
     from asyncevgs.losses.blur import photometric_loss
 
     H, W = target.shape[:2]
-    xi = torch.zeros(6, requires_grad=True)
+    xi = torch.zeros(6, dtype=T0.dtype, device=T0.device, requires_grad=True)
     opt = torch.optim.Adam([xi], lr=1.0)  # per-component rates enter through lr_scale
-    lr_scale = torch.tensor([cfg.refine_lr_rotation] * 3 + [cfg.refine_lr_translation * scale] * 3)
+    lr_scale = torch.tensor([cfg.refine_lr_rotation] * 3 + [cfg.refine_lr_translation * scale] * 3,
+                            dtype=T0.dtype, device=T0.device)
     frozen = {k: v.detach() for k, v in params.items()}
     best = (float("inf"), T0)
     for i in range(cfg.refine_steps + 1):
@@ -118,6 +120,11 @@ def evaluate_run(run_dir: str | Path, scene_dir: str | Path, cfg: EvalConfig | N
     from asyncevgs.train.views import downscale_factor, load_image, scale_K
 
     cfg = cfg or EvalConfig()
+    if cfg.device not in ("auto", "cpu", "cuda"):
+        raise InputError(f"eval: unknown device {cfg.device!r} (cpu, cuda or auto)")
+    if cfg.device == "cuda" and not torch.cuda.is_available():
+        raise InputError("eval: device 'cuda' asked for but no CUDA GPU is available")
+    dev = torch.device("cuda" if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available()) else "cpu")
     t0 = time.perf_counter()
     torch.set_num_threads(cfg.threads)
     run, scene = Path(run_dir).resolve(), Path(scene_dir).resolve()
@@ -129,6 +136,7 @@ def evaluate_run(run_dir: str | Path, scene_dir: str | Path, cfg: EvalConfig | N
     run_cfg = json.loads((run / "config.json").read_text())
     summary = json.loads((run / "summary.json").read_text())
     params, sh_degree = load_splats(run)
+    params = {k: v.to(dev) for k, v in params.items()}
     est = {f["name"]: f for f in json.loads((run / "cameras.json").read_text()) if f.get("camera") == "rgb"}
     gt = gt_cameras(scene)
     gt_train = [f for f in gt if f.get("camera") == "rgb" and f["name"] in est]
@@ -152,13 +160,13 @@ def evaluate_run(run_dir: str | Path, scene_dir: str | Path, cfg: EvalConfig | N
             raise InputError(f"test view {f['name']} has no image {f['file']}", scene)
         target = torch.from_numpy(load_image(path, factor, (f["width"], f["height"])))
         H, W = target.shape[:2]
-        K = torch.from_numpy(scale_K(f["K"], factor)).float()
-        T_al = torch.from_numpy(to_run.apply_camera_from_world(np.asarray(f["camera_from_world"], np.float64))).float()
+        K = torch.from_numpy(scale_K(f["K"], factor)).float().to(dev)
+        T_al = torch.from_numpy(to_run.apply_camera_from_world(np.asarray(f["camera_from_world"], np.float64))).float().to(dev)
         with torch.no_grad():
-            img_al = render(params, sh_degree, T_al, K, W, H).clamp(0, 1)
-        T_ref, _ = refine_pose(params, sh_degree, T_al, K, target, scale, cfg) if cfg.refine_steps else (T_al, 0.0)
+            img_al = render(params, sh_degree, T_al, K, W, H).clamp(0, 1).cpu()
+        T_ref = refine_pose(params, sh_degree, T_al, K, target.to(dev), scale, cfg)[0] if cfg.refine_steps else T_al
         with torch.no_grad():
-            img = render(params, sh_degree, T_ref, K, W, H).clamp(0, 1)
+            img = render(params, sh_degree, T_ref, K, W, H).clamp(0, 1).cpu()
         v = {"name": f["name"], "psnr": psnr(img, target), "ssim": ssim(img, target),
              "psnr_aligned": psnr(img_al, target), "ssim_aligned": ssim(img_al, target),
              "lpips": None if lp_model is None else lpips_value(lp_model, img, target)}

@@ -103,7 +103,8 @@ def gt_poses(scene_dir: str | Path, out: str | Path, frames_dir: str | Path | No
             raise InputError(f"gt/cameras.json has no camera for {rel}", scene.root)
         frames.append(camera_entry(g["name"], "rgb", g["K"], g["camera_from_world"], g["width"], g["height"], rel))
 
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent if out.parent.exists() else None))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))  # beside out: the final rename stays on one disk
     try:
         n_event = 0
         if frames_dir is not None:

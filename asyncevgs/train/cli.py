@@ -42,8 +42,9 @@ class Train:
     """Stop after this many steps of the preset's schedule (the schedule is not rescaled)."""
     device: Literal["cpu", "cuda"] | None = None
     """Override the preset's device."""
-    motion: Literal["synthetic", "real"] = "synthetic"
-    """deblurgs: the deblur MLP's lambda_s / lambda_p for synthetic or real camera motion."""
+    motion: Literal["synthetic", "real"] = "real"
+    """deblurgs: the deblur MLP's lambda_s / lambda_p (Deblurring-3DGS's presets): real (0.01 / 0.01, handheld
+    motion, also right for the simulator's scenes) or synthetic (0.005 / 0.001, its Blender scenes)."""
     threads: int = 2
     """torch CPU threads."""
     no_progress: bool = False

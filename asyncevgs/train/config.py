@@ -46,7 +46,10 @@ class DeblurConfig:
     """The deblur MLP of Deblurring-3DGS (camera-motion variant), as SPEC describes it."""
 
     n_sub: int = 5  # sub-frame renders averaged into the blurred frame (4 shifted + 1 in place)
-    motion: Literal["synthetic", "real"] = "synthetic"  # picks lambda_s / lambda_p (below) when they are None
+    # picks lambda_s / lambda_p (below) when they are None. "real" is the default: handheld motion, as in the
+    # simulator's scenes, moves far Gaussians by ~0.2 scene scales during an exposure, which the synthetic
+    # gain (0.001) would need raw MLP outputs of ~200 to reach
+    motion: Literal["synthetic", "real"] = "real"
     lambda_s: float | None = None  # scale / rotation factor gain (real 0.01, synthetic 0.005)
     lambda_p: float | None = None  # position offset gain, in scene-scale units (real 0.01, synthetic 0.001)
     width: int = 64  # hidden width
@@ -90,14 +93,15 @@ class TrainConfig:
 
 
 def _cpu(method: Method) -> TrainConfig:
-    # 3000 steps at 320x180 (cap 30k Gaussians): 3dgs about 2 min, deblurgs (5 renders a step) about 4
-    # min on 2 cores; the strategy's schedule is gsplat's scaled to the shorter run.
-    steps = 3000 if method == "3dgs" else 3000
+    # 320x180 (full resolution of the simulator's scenes), a cap of 20k Gaussians and 1500 steps for both
+    # methods (the same schedule, so that they differ only in the deblur MLP): on 2 cores deblurgs (5
+    # renders a step) takes about 4 min, 3dgs about 1.5. gsplat's schedule (refine 500-15000 every 100,
+    # reset every 3000 of 30k) shrunk to the shorter run.
     return TrainConfig(
-        method=method, preset="cpu", max_steps=steps, max_width=320, sh_degree_interval=500,
-        strategy=StrategyConfig(refine_start_iter=250, refine_stop_iter=2000, refine_every=100, reset_every=1000,
-                                cap_max=30_000),
-        checkpoint_every=500,
+        method=method, preset="cpu", max_steps=1500, max_width=320, sh_degree_interval=250,
+        strategy=StrategyConfig(refine_start_iter=100, refine_stop_iter=1100, refine_every=50, reset_every=600,
+                                cap_max=20_000),
+        checkpoint_every=250,
     )
 
 

@@ -40,6 +40,8 @@ from asyncevgs.train.views import Views, load_views
 class Interrupted(AsyncEvGSError):
     """Training stopped by SIGINT / SIGTERM after writing a checkpoint; ``--resume`` continues."""
 
+    exit_code = 130
+
 
 def prepare_run_dir(run: Path, cfg: TrainConfig, resume: bool, overwrite: bool) -> bool:
     """Create or check RUN; returns True when a checkpoint is to be resumed."""

@@ -131,7 +131,9 @@ class Trainer:
         tb = time.perf_counter()
         loss.backward()
         self.timing["backward"] += time.perf_counter() - tb
-        ok = bool(torch.isfinite(loss)) and all(p.grad is None or bool(torch.isfinite(p.grad).all()) for p in self._all_params())
+        # one reduction per tensor: a NaN / Inf anywhere makes its sum non-finite
+        sums = [p.grad.sum() for p in self._all_params() if p.grad is not None]
+        ok = bool(torch.isfinite(loss)) and bool(torch.isfinite(torch.stack(sums)).all() if sums else True)
         if ok:
             for opt in self.optimizers.values():
                 opt.step()

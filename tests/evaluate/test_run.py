@@ -93,7 +93,7 @@ def test_pose_refinement_recovers_a_perturbed_test_pose(toy_run: Path, toy_scene
     with torch.no_grad():
         target = render(params, deg, T, K, 48, 32).clamp(0, 1)
     T0 = se3_exp(torch.tensor([0.01, -0.015, 0.0, 0.02, 0.0, -0.02])) @ T
-    Tr, _ = refine_pose(params, deg, T0, K, target, 0.5, EvalConfig(refine_steps=150))
+    Tr, _ = refine_pose(params, deg, T0, K, target, 0.5, EvalConfig(refine_steps=100))
     assert float((Tr - T).abs().max()) < 0.4 * float((T0 - T).abs().max())
 
 

@@ -83,6 +83,8 @@ def test_gt_backend_errors(tmp_path: Path, capsys) -> None:
     assert main(["poses", str(scene), "--out", str(tmp_path / "p")]) == 1
     assert "gt/cameras.json" in capsys.readouterr().err
     assert not (tmp_path / "p").exists()
+    rep = gt_poses(_scene(tmp_path / "s3"), tmp_path / "new" / "nested" / "poses")  # parents are created
+    assert rep["rgb_registered"] == 4 and (tmp_path / "new" / "nested" / "poses" / "points.ply").is_file()
     with pytest.raises(InputError, match="outside the scene"):
         gt_poses(_scene(tmp_path / "s2"), tmp_path / "s2" / "poses")
 

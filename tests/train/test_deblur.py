@@ -75,13 +75,14 @@ def test_five_renders_average_to_a_blurred_target_1d() -> None:
         g = sub_frame_gaussians(mlp, means, torch.log(s), q, torch.zeros(3), torch.zeros(3), 1.0)
         return blur_loss([_render(m, sc, qq) for m, sc, qq in g], target)
 
-    first = float(loss_now())
+    first = float(loss_now().detach())
     for _ in range(150):
         opt.zero_grad()
         loss = loss_now()
         loss.backward()
         opt.step()
-    assert float(loss_now()) < 0.35 * first, (first, float(loss_now()))
+    last = float(loss_now().detach())
+    assert last < 0.35 * first, (first, last)
     dx = sub_frame_gaussians(mlp, means, torch.log(s), q, torch.zeros(3), torch.zeros(3), 1.0)
-    xs = np.sort([float(m[0, 0]) for m, _, _ in dx])
+    xs = np.sort([float(m[0, 0].detach()) for m, _, _ in dx])
     assert xs[-1] - xs[0] > 0.3  # the learned sub-frames spread along the sweep

@@ -39,26 +39,28 @@ class Killed(Exception):
     pass
 
 
-@pytest.mark.parametrize("method", ["3dgs", "deblurgs"])
-def test_killed_and_resumed_equals_uninterrupted(toy_scene: Path, toy_poses: Path, tmp_path: Path, method: str) -> None:
-    cfg = _cfg(method)
+@pytest.mark.parametrize(("method", "steps", "kill"), [("3dgs", 36, 27), ("deblurgs", 20, 15)])
+def test_killed_and_resumed_equals_uninterrupted(toy_scene: Path, toy_poses: Path, tmp_path: Path, method: str,
+                                                 steps: int, kill: int) -> None:
+    """Killed between checkpoints (after a densification and, for 3dgs, past an opacity reset), resumed."""
+    cfg = _cfg(method, max_steps=steps)
     full = train_run(toy_scene, toy_poses, tmp_path / "full", cfg, progress=False, tensorboard=False)
-    assert full["complete"] and full["steps"] == 36
+    assert full["complete"] and full["steps"] == steps
 
-    def kill_at_27(trainer) -> None:  # a hard kill: nothing is saved after the step-20 checkpoint
-        if trainer.step == 27:
+    def hard_kill(trainer) -> None:  # nothing is saved after the last periodic checkpoint
+        if trainer.step == kill:
             raise Killed
 
     with pytest.raises(Killed):
-        train_run(toy_scene, toy_poses, tmp_path / "cut", cfg, progress=False, tensorboard=False, on_step=kill_at_27)
-    assert ckpt.load(tmp_path / "cut" / "checkpoint.pt")["trainer"]["step"] == 20
+        train_run(toy_scene, toy_poses, tmp_path / "cut", cfg, progress=False, tensorboard=False, on_step=hard_kill)
+    assert ckpt.load(tmp_path / "cut" / "checkpoint.pt")["trainer"]["step"] == 10 * (kill // 10)
     with pytest.raises(InputError, match="--resume"):
         train_run(toy_scene, toy_poses, tmp_path / "cut", cfg, progress=False, tensorboard=False)
     res = train_run(toy_scene, toy_poses, tmp_path / "cut", cfg, resume=True, progress=False, tensorboard=False)
-    assert res["steps"] == 36 and res["num_gaussians"] == full["num_gaussians"]
+    assert res["steps"] == steps and res["num_gaussians"] == full["num_gaussians"]
     assert _same(_params(tmp_path / "full"), _params(tmp_path / "cut")), "resumed run differs from the uninterrupted one"
-    steps = [json.loads(ln)["step"] for ln in (tmp_path / "cut" / "log.jsonl").read_text().splitlines()]
-    assert steps == sorted(set(steps)) and steps[-1] == 36  # no duplicated log lines after the resume
+    logged = [json.loads(ln)["step"] for ln in (tmp_path / "cut" / "log.jsonl").read_text().splitlines()]
+    assert logged == sorted(set(logged)) and logged[-1] == steps  # no duplicated log lines after the resume
     if method == "deblurgs":
         assert (tmp_path / "cut" / "stage1.ckpt").is_file()
 
@@ -143,5 +145,32 @@ def test_config_round_trip() -> None:
             cfg = preset(name, m)
             assert from_json(cfg.to_json()) == cfg
     cpu = preset("cpu", "deblurgs")
-    assert cpu.deblur.n_sub == 5 and cpu.deblur.gains() == (0.005, 0.001)
-    assert dataclasses.replace(cpu.deblur, motion="real").gains() == (0.01, 0.01)
+    assert cpu.deblur.n_sub == 5 and cpu.deblur.gains() == (0.01, 0.01)
+    assert dataclasses.replace(cpu.deblur, motion="synthetic").gains() == (0.005, 0.001)
+
+
+def test_cli_ctrl_c_checkpoints_and_resume_finishes(toy_scene: Path, toy_poses: Path, tmp_path: Path) -> None:
+    """A real process: SIGINT mid-run exits 130 after a checkpoint; --resume finishes the run."""
+    import subprocess
+    import sys
+    import time
+
+    run = tmp_path / "r"
+    cmd = [sys.executable, "-m", "asyncevgs.cli", "train", str(toy_scene), "--poses", str(toy_poses), "--out", str(run),
+           "--max-steps", "1500", "--no-progress"]
+    p = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and p.poll() is None:
+        log = run / "log.jsonl"
+        if log.is_file() and log.read_text().count("\n") >= 3:  # past step 30: training is under way
+            break
+        time.sleep(0.2)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "--resume" in err
+    step = ckpt.load(run / "checkpoint.pt")["trainer"]["step"]
+    assert 30 <= step < 1500
+    done = subprocess.run(cmd + ["--resume", "--max-steps", str(step + 20)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert json.loads((run / "summary.json").read_text())["steps"] == step + 20
