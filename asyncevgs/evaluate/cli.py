@@ -25,7 +25,7 @@ class Eval:
     scene: Path
     """The scene folder with rgb_test/ and gt/cameras.json."""
     refine_steps: int | None = None
-    """Test-pose refinement steps per view (0: none; default: the protocol's, EvalConfig.refine_steps)."""
+    """Test-pose refinement steps per view (0: none; default: the protocol's 100, the same for every method)."""
     threads: int = 2
     """torch CPU threads."""
     device: Literal["auto", "cpu", "cuda"] = "auto"

@@ -18,8 +18,9 @@ class Train:
 
     Methods: 3dgs (vanilla: L1 + D-SSIM on the blurred frames) and deblurgs (Deblurring-3DGS, the
     paper's Stage 1: a deblur MLP renders 5 sub-frames averaged into each blurred frame). Presets:
-    cpu (a 320x180, 30-frame scene in about 4 min per method on 2 cores) and paper (10k steps, full
-    resolution, CUDA). Kill-safe: checkpoints every few hundred steps and on Ctrl-C; --resume goes on.
+    cpu (1500 steps, up to 320 px wide, at most 20k Gaussians; a 320x180, 30-frame scene takes about
+    2.5 min with 3dgs and 8.5 min with deblurgs on 2 cores) and paper (10k steps, full resolution,
+    CUDA). Kill-safe: checkpoints every 250 steps (cpu) and on Ctrl-C / SIGTERM; --resume goes on.
     """
 
     scene: tyro.conf.Positional[Path]

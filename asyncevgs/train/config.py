@@ -1,8 +1,8 @@
 """Training configuration: one dataclass per part, named presets, resolved config dumped into RUN.
 
 Learning rates and densification follow gsplat's ``simple_trainer`` (1.5.3); the deblur MLP follows
-Deblurring-3DGS as SPEC describes it. ``cpu`` is sized for a 320x180, 30-frame scene on 2 cores
-(<= 4 min per method), ``paper`` is the paper's Stage 1 (10k iterations, full resolution, GPU).
+Deblurring-3DGS as SPEC describes it. ``cpu`` is sized for a 320x180, 30-frame scene on 2 cores,
+``paper`` is the paper's Stage 1 (10k iterations, full resolution, GPU).
 """
 
 from __future__ import annotations
@@ -94,9 +94,10 @@ class TrainConfig:
 
 def _cpu(method: Method) -> TrainConfig:
     # 320x180 (full resolution of the simulator's scenes), a cap of 20k Gaussians and 1500 steps for both
-    # methods (the same schedule, so that they differ only in the deblur MLP): on 2 cores deblurgs (5
-    # renders a step) takes about 4 min, 3dgs about 1.5. gsplat's schedule (refine 500-15000 every 100,
-    # reset every 3000 of 30k) shrunk to the shorter run.
+    # methods (the same schedule, so that they differ only in the deblur MLP). On 2 cores (AVX-512) 3dgs
+    # takes about 2.5 min on room, deblurgs (5 renders a step) about 8.5: over the issue's 4 min goal,
+    # see bench/train.py. gsplat's schedule (refine 500-15000 every 100, reset every 3000 of 30k) shrunk
+    # to the shorter run; 3000 steps with a 30k cap scored 19.67 dB on room for 3dgs, 1500 / 20k 19.72.
     return TrainConfig(
         method=method, preset="cpu", max_steps=1500, max_width=320, sh_degree_interval=250,
         strategy=StrategyConfig(refine_start_iter=100, refine_stop_iter=1100, refine_every=50, reset_every=600,
