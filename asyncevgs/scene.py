@@ -77,7 +77,7 @@ def load_scene(root: str | Path) -> Scene:
     if not root.is_dir():
         raise InputError("scene folder does not exist", root)
     meta_path = root / "scene.json"
-    meta = _read_json(meta_path) if meta_path.exists() else {}
+    meta = read_json(meta_path) if meta_path.exists() else {}
     if not isinstance(meta, dict):
         raise InputError("scene.json must hold a JSON object", meta_path)
     rgb = list_images(root / "rgb")
@@ -89,11 +89,12 @@ def load_scene(root: str | Path) -> Scene:
     cams = None
     cam_path = root / "gt" / "cameras.json"
     if cam_path.exists():
-        cams = frames_of(_read_json(cam_path), cam_path)
+        cams = frames_of(read_json(cam_path), cam_path)
     return Scene(root, rgb, list_images(root / "rgb_test"), ev[0] if ev else None, meta, cams)
 
 
-def _read_json(path: Path) -> Any:
+def read_json(path: Path) -> Any:
+    """A JSON file's content; InputError naming the file (and line / column) when unreadable or invalid."""
     try:
         return json.loads(path.read_text())
     except (OSError, UnicodeDecodeError) as e:
@@ -223,7 +224,7 @@ def check_scene(root: str | Path, scan_events: bool = True) -> SceneReport:
         P.append("scene.json: missing")
     else:
         try:
-            obj = _read_json(mp)
+            obj = read_json(mp)
             if isinstance(obj, dict):
                 meta = obj
             else:
@@ -302,7 +303,7 @@ def check_scene(root: str | Path, scan_events: bool = True) -> SceneReport:
     cp = root / "gt" / "cameras.json"
     if cp.exists():
         try:
-            frames = frames_of(_read_json(cp), cp)
+            frames = frames_of(read_json(cp), cp)
             P.extend(validate_cameras(frames, root, "gt/cameras.json"))
             n = {c: sum(1 for f in frames if isinstance(f, dict) and f.get("camera") == c) for c in ("rgb", "event")}
             L.append(f"gt/cameras.json: {len(frames)} frames ({n['rgb']} rgb, {n['event']} event)")

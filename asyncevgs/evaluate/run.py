@@ -19,7 +19,6 @@ weights are not on this machine.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -70,13 +69,9 @@ def load_splats(run: Path) -> tuple[dict[str, Tensor], int]:
 
 def render(params: dict[str, Tensor], sh_degree: int, viewmat: Tensor, K: Tensor, width: int, height: int) -> Tensor:
     """Render [H,W,3] (unclamped) of trained parameters (log scales, logit opacities, SH)."""
-    from asyncevgs.render import rasterization
-    from asyncevgs.train.gaussians import activated
+    from asyncevgs.train.gaussians import activated, render_gaussians
 
-    g = activated(params, sh_degree)
-    img, _, _ = rasterization(g["means"], g["quats"], g["scales"], g["opacities"], g["colors"], viewmat[None],
-                              K[None], width, height, sh_degree=sh_degree, packed=False)
-    return img[0]
+    return render_gaussians(activated(params, sh_degree), viewmat, K, width, height, sh_degree)[0][0]
 
 
 def refine_pose(params, sh_degree, T0: Tensor, K: Tensor, target: Tensor, scale: float, cfg: EvalConfig) -> tuple[Tensor, float]:
@@ -116,6 +111,7 @@ def evaluate_run(run_dir: str | Path, scene_dir: str | Path, cfg: EvalConfig | N
     from asyncevgs.evaluate.lpips import load_lpips, lpips_value
     from asyncevgs.evaluate.metrics import psnr, ssim
     from asyncevgs.poses.gt import gt_cameras
+    from asyncevgs.scene import frames_of, load_scene, read_json
     from asyncevgs.train.gaussians import scene_scale
     from asyncevgs.train.views import downscale_factor, load_image, scale_K
 
@@ -133,12 +129,12 @@ def evaluate_run(run_dir: str | Path, scene_dir: str | Path, cfg: EvalConfig | N
             raise InputError(f"not a finished run folder: {need} missing", run)
     if not (scene / "rgb_test").is_dir():
         raise InputError("eval needs the scene's sharp test views in rgb_test/", scene)
-    run_cfg = json.loads((run / "config.json").read_text())
-    summary = json.loads((run / "summary.json").read_text())
+    run_cfg = read_json(run / "config.json")
+    summary = read_json(run / "summary.json")
     params, sh_degree = load_splats(run)
     params = {k: v.to(dev) for k, v in params.items()}
-    est = {f["name"]: f for f in json.loads((run / "cameras.json").read_text()) if f.get("camera") == "rgb"}
-    gt = gt_cameras(scene)
+    est = {f["name"]: f for f in frames_of(read_json(run / "cameras.json"), run / "cameras.json") if f.get("camera") == "rgb"}
+    gt = gt_cameras(load_scene(scene))
     gt_train = [f for f in gt if f.get("camera") == "rgb" and f["name"] in est]
     tests = [f for f in gt if f.get("camera") == "rgb" and str(f.get("file", "")).startswith("rgb_test/")]
     if not gt_train:

@@ -15,7 +15,6 @@ file and frame at fault.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from asyncevgs.errors import InputError
-from asyncevgs.scene import frames_of, validate_cameras
+from asyncevgs.scene import frames_of, read_json, validate_cameras
 
 
 @dataclass
@@ -71,11 +70,7 @@ def load_poses(root: str | Path, scene_root: str | Path | None = None) -> Poses:
         raise InputError("poses folder does not exist", root)
     if not cam_path.is_file():
         raise InputError("not a poses folder: cameras.json missing (write one with 'asyncevgs poses')", root)
-    try:
-        obj = json.loads(cam_path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise InputError(f"cannot read ({e})", cam_path) from None
-    frames = frames_of(obj, cam_path)
+    frames = frames_of(read_json(cam_path), cam_path)
     problems = []
     # event files are relative to the poses folder, RGB files to the scene: check each against its base
     for cam, base in (("event", root), ("rgb", None if scene_root is None else Path(scene_root))):
@@ -100,5 +95,5 @@ def load_poses(root: str | Path, scene_root: str | Path | None = None) -> Poses:
     if not pts.is_file():
         raise InputError("points.ply missing", root)
     rep_path = root / "report.json"
-    report = json.loads(rep_path.read_text()) if rep_path.is_file() else {}
+    report = read_json(rep_path) if rep_path.is_file() else {}
     return Poses(root, frames, pts, report)

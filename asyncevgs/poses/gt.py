@@ -11,7 +11,6 @@ This is the only stage that reads ``gt/``; training reads the poses folder alone
 
 from __future__ import annotations
 
-import json
 import shutil
 import tempfile
 import time
@@ -23,7 +22,7 @@ import numpy as np
 from asyncevgs.errors import InputError
 from asyncevgs.fileio import write_json
 from asyncevgs.poses.folder import camera_entry
-from asyncevgs.scene import frames_of, load_scene
+from asyncevgs.scene import Scene, load_scene, read_json
 
 
 def interpolate_pose(ts: np.ndarray, poses: np.ndarray, t: float) -> np.ndarray:
@@ -52,10 +51,7 @@ def _read_e2v(frames_dir: Path) -> list[dict[str, Any]]:
     meta_path = frames_dir / "frames.json"
     if not meta_path.is_file():
         raise InputError("not an 'e2v run' folder: frames.json missing", frames_dir)
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise InputError(f"cannot read ({e})", meta_path) from None
+    meta = read_json(meta_path)
     entries = meta.get("frames") if isinstance(meta, dict) else None
     if not isinstance(entries, list) or not entries:
         raise InputError("holds no frames", meta_path)
@@ -67,11 +63,11 @@ def _read_e2v(frames_dir: Path) -> list[dict[str, Any]]:
     return entries
 
 
-def gt_cameras(scene_root: Path) -> list[dict[str, Any]]:
-    path = scene_root / "gt" / "cameras.json"
-    if not path.is_file():
-        raise InputError("backend 'gt' needs gt/cameras.json (a simulated scene)", scene_root)
-    return frames_of(json.loads(path.read_text()), path)
+def gt_cameras(scene: Scene) -> list[dict[str, Any]]:
+    """The scene's ground-truth cameras (``load_scene`` reads gt/cameras.json); InputError without them."""
+    if scene.gt_cameras is None:
+        raise InputError("needs gt/cameras.json (a simulated scene)", scene.root)
+    return scene.gt_cameras
 
 
 def gt_poses(scene_dir: str | Path, out: str | Path, frames_dir: str | Path | None = None, seed: int = 0,
@@ -93,7 +89,7 @@ def gt_poses(scene_dir: str | Path, out: str | Path, frames_dir: str | Path | No
         raise InputError("the poses folder must lie outside the scene folder (inputs are never written)", out)
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise InputError("exists and is not empty (pass --overwrite to replace it)", out)
-    gt = gt_cameras(scene.root)
+    gt = gt_cameras(scene)
     by_file = {f.get("file"): f for f in gt if f.get("camera") == "rgb"}
     frames: list[dict[str, Any]] = []
     for p in scene.rgb:

@@ -52,7 +52,3 @@ def load(path: Path) -> dict[str, Any]:
         raise InputError("checkpoint not found", path) from None
     except Exception as e:  # a truncated or foreign file
         raise InputError(f"not a readable checkpoint ({type(e).__name__}: {e})", path) from None
-
-
-def strategy_state_to_save(state: dict[str, Any]) -> dict[str, Any]:
-    return {k: (v.clone() if torch.is_tensor(v) else v) for k, v in state.items()}

@@ -92,6 +92,16 @@ def activated(params: torch.nn.ParameterDict, sh_degree: int) -> dict[str, Tenso
     }
 
 
+def render_gaussians(g: dict[str, Tensor], viewmat: Tensor, K: Tensor, width: int, height: int,
+                     sh_degree: int | None) -> tuple[Tensor, dict]:
+    """One camera's render [1,H,W,3] (unclamped) and meta of renderer inputs ``g`` (see :func:`activated`)."""
+    from asyncevgs.render import rasterization
+
+    img, _, info = rasterization(g["means"], g["quats"], g["scales"], g["opacities"], g["colors"], viewmat[None],
+                                 K[None], width, height, sh_degree=sh_degree, packed=False)
+    return img, info
+
+
 def sh_degree_at(cfg: TrainConfig, step: int) -> int:
     return min(step // max(cfg.sh_degree_interval, 1), cfg.sh_degree)
 

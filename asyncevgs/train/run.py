@@ -32,6 +32,7 @@ import torch
 
 from asyncevgs.errors import AsyncEvGSError, InputError
 from asyncevgs.fileio import atomic_path, write_image, write_json
+from asyncevgs.scene import read_json
 from asyncevgs.train import checkpoint as ckpt
 from asyncevgs.train.config import TrainConfig, from_json
 from asyncevgs.train.views import Views, load_views
@@ -53,7 +54,7 @@ def prepare_run_dir(run: Path, cfg: TrainConfig, resume: bool, overwrite: bool) 
     if resume:
         if not (run / "checkpoint.pt").is_file():
             raise InputError("nothing to resume: no checkpoint.pt", run)
-        old = from_json(json.loads((run / "config.json").read_text())).to_json()
+        old = from_json(read_json(run / "config.json")).to_json()
         new = cfg.to_json()
         diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
         if diff:

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from asyncevgs.losses.blur import blur_loss, photometric_loss
-from asyncevgs.render import DefaultStrategyFixed, rasterization
+from asyncevgs.render import DefaultStrategyFixed
 from asyncevgs.train import gaussians as G
 from asyncevgs.train.config import TrainConfig
 from asyncevgs.train.deblur import DeblurMLP, sub_frame_gaussians
@@ -79,9 +79,7 @@ class Trainer:
         deg = self.cfg.sh_degree if sh_degree is None else sh_degree
         g = gaussians if gaussians is not None else G.activated(self.params, deg)
         t0 = time.perf_counter()
-        img, _, info = rasterization(
-            g["means"], g["quats"], g["scales"], g["opacities"], g["colors"],
-            viewmat[None].to(self.device), K[None].to(self.device), width, height, sh_degree=deg, packed=False)
+        img, info = G.render_gaussians(g, viewmat.to(self.device), K.to(self.device), width, height, deg)
         self.timing["render"] += time.perf_counter() - t0
         return img, info
 
