@@ -12,9 +12,21 @@
 ``scene.json`` (format_version 1)::
 
     {"format_version": 1,
-     "rgb_camera":   {"width": W, "height": H, ...},
-     "event_camera": {"width": W, "height": H, "contrast_threshold": C or null, ...},
+     "rgb_camera":   {"width": W, "height": H, "fps": 15.0,             (optional below)
+                      "K": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]],      calibrated intrinsics, pixels
+                      "t_s_at": "exposure_mid" | "exposure_start",     what t_s marks (default mid)
+                      "frames": [{"file": "rgb/000000.png", "t_s": 41.63, "exposure_s": 0.033}, ...]},
+     "event_camera": {"width": W, "height": H, "K": [[...]], "contrast_threshold": C or null, ...},
      "notes": "...", ...}
+
+``rgb_camera.frames[].t_s`` is each training frame's time in the RGB camera's own clock (seconds;
+a phone video gives one per frame); the ``rig`` pose backend needs it (or at least ``fps``) to fit
+the clock map. ``K`` (each camera's, e.g. from a checkerboard calibration) is held fixed by the
+pose backends where given, and estimated where not. ``asyncevgs simulate`` writes all of these.
+
+The event camera's size follows one rule (``asyncevgs.events.size.resolve_sensor_size``): the event
+file's header, then an explicit ``--width/--height``, then ``event_camera.width/height``, then the
+reader's default (DSEC's 640x480, reported as assumed); every source that states a size must agree.
 
 Extra keys are allowed everywhere. ``cameras.json`` is a list of frames (or ``{"frames": [...]}``)
 with ``name``, ``camera`` ("rgb" | "event"), ``width``, ``height``, ``K`` (3x3),
@@ -51,6 +63,8 @@ class Scene:
 
     @property
     def event_size(self) -> tuple[int, int] | None:
+        """scene.json's ``event_camera`` size only; the sensor's size is ``scene_sensor_size(scene)``
+        (``asyncevgs.events.size``), which checks it against the event file's header."""
         cam = self.meta.get("event_camera") or {}
         return (int(cam["width"]), int(cam["height"])) if "width" in cam and "height" in cam else None
 
@@ -271,34 +285,7 @@ def check_scene(root: str | Path, scan_events: bool = True) -> SceneReport:
     elif len(evs) > 1:
         P.append(f"events.<ext>: several event files {[p.name for p in evs]}; keep one")
     else:
-        ev = evs[0]
-        ec = meta.get("event_camera") if isinstance(meta.get("event_camera"), dict) else {}
-        try:
-            from asyncevgs.events.open import open_events
-
-            with open_events(ev) as r:
-                knows_size = r.width is not None
-            # the file's own size wins; scene.json supplies it only for files that do not state one
-            ow, oh = (None, None) if knows_size else (ec.get("width"), ec.get("height"))
-            if scan_events:
-                from asyncevgs.events.stats import event_info
-
-                info = event_info(ev, ow, oh)
-                rep.summary["events"] = info.to_json()
-                L.append(
-                    f"{ev.name}: {info.format}, {info.width}x{info.height}, {info.count:,} events, "
-                    f"{info.t_min_us}..{info.t_max_us} us, {info.n_triggers} triggers"
-                )
-                if info.count == 0:
-                    P.append(f"{ev.name}: holds no events")
-            else:
-                with open_events(ev, ow, oh) as r:
-                    L.append(f"{ev.name}: {r.format}, {r.width}x{r.height} (not scanned)")
-                    info = None
-            if ec and scan_events and info is not None and info.width is not None and (info.width, info.height) != (ec.get("width"), ec.get("height")):
-                P.append(f"{ev.name}: sensor {info.width}x{info.height} but scene.json says event_camera {ec.get('width')}x{ec.get('height')}")
-        except InputError as e:
-            P.append(str(e).replace(str(root) + "/", ""))
+        _check_events(evs[0], meta, root, scan_events, rep)
 
     cp = root / "gt" / "cameras.json"
     if cp.exists():
@@ -313,3 +300,55 @@ def check_scene(root: str | Path, scan_events: bool = True) -> SceneReport:
     elif (root / "gt").is_dir():
         P.append("gt/: present but has no cameras.json")
     return rep
+
+
+def _check_events(ev: Path, meta: dict[str, Any], root: Path, scan_events: bool, rep: SceneReport) -> None:
+    """The event file's part of check_scene: its size by the one rule (``asyncevgs.events.size``; a
+    conflict or an unknown size is a problem, an assumed one is listed), then its scan."""
+    from asyncevgs.events.size import HOW_TO_STATE, SensorSize, SensorSizeError, resolve_sensor_size
+    from asyncevgs.events.stats import event_info
+
+    P, L = rep.problems, rep.listing
+
+    def problem(e: InputError | str) -> None:
+        msg = str(e).replace(str(root) + "/", "")
+        if msg not in P:
+            P.append(msg)
+
+    ec = meta.get("event_camera")
+    # a malformed event_camera size is reported with scene.json's other problems, not again here
+    valid = isinstance(ec, dict) and all(isinstance(ec.get(k), int) and not isinstance(ec.get(k), bool) and ec[k] > 0 for k in ("width", "height"))
+    scene_meta: dict[str, Any] | None = {"event_camera": ec} if valid else None
+
+    def look(m: dict[str, Any] | None) -> tuple[Any, SensorSize | None]:
+        """(EventInfo or None when not scanning, SensorSize or None when unknown)."""
+        if scan_events:
+            info = event_info(ev, scene_meta=m)
+            size = None if info.width is None else SensorSize(info.width, info.height, info.size_source)
+            return info, size
+        return None, resolve_sensor_size(ev, m, required=False)
+
+    try:
+        try:
+            info, size = look(scene_meta)
+        except SensorSizeError as e:  # a conflict: a problem; the scan goes on at the file's own size
+            problem(e)
+            info, size = look(None)
+        if size is None:
+            problem(f"{ev.name}: sensor size unknown: the file does not state it; {HOW_TO_STATE}")
+        elif size.source == "assumed":
+            L.append(f"{ev.name}: sensor size {size} assumed (the format's default); state it as event_camera.width/height in scene.json")
+        shown = "unknown size" if size is None else f"{size} ({size.source})"
+        if info is not None:
+            rep.summary["events"] = info.to_json()
+            L.append(f"{ev.name}: {info.format}, {shown}, {info.count:,} events, {info.t_min_us}..{info.t_max_us} us, {info.n_triggers} triggers")
+            if info.count == 0:
+                P.append(f"{ev.name}: holds no events")
+        else:
+            from asyncevgs.events.open import open_events
+
+            with open_events(ev) as r:
+                fmt = r.format
+            L.append(f"{ev.name}: {fmt}, {shown} (not scanned)")
+    except InputError as e:
+        problem(e)

@@ -27,7 +27,7 @@ class Run:
     num_frames: int | None = None  # frames to write (default: as many as RGB frames in a scene, else every window)
     window_us: int | None = None  # fixed-duration windows instead of 0.35 W H events
     events_per_window: int | None = None  # count windows of this many events (default 0.35 W H)
-    width: int | None = None  # sensor size when the file does not say
+    width: int | None = None  # sensor size when neither the file nor scene.json says (must agree with them where they do)
     height: int | None = None
     preprocess: bool = True  # bilateral denoising + brightness balancing (the paper's)
     hpf_cutoff_hz: float = 5.0  # hpf method: cutoff frequency in Hz (alpha = 2 pi f rad/s)

@@ -108,9 +108,12 @@ def load_scene_stream(root: str | Path) -> SceneStream:
     if not ev_frames:
         raise InputError("gt/cameras.json has no event-camera GT frames", root)
     gt = np.stack([np.asarray(Image.open(root / f["file"])).astype(np.float32) / 65535.0 for f in ev_frames])
-    with open_events(root / meta["event_camera"]["file"]) as r:
+    from asyncevgs.events.size import resolve_sensor_size
+
+    ev_path = root / meta["event_camera"]["file"]
+    W, H = resolve_sensor_size(ev_path, meta)  # the file's header and scene.json must agree
+    with open_events(ev_path, W, H) as r:
         events = r.load()
-    W, H = int(meta["event_camera"]["width"]), int(meta["event_camera"]["height"])
     C = float(meta["event_camera"].get("contrast_threshold") or 0.2)
     times = np.array([f["t_us"] for f in ev_frames], np.int64)
     return SceneStream(events, W, H, times, gt, C, root.name)

@@ -4,11 +4,14 @@ Events are streamed window by window (memory: one window of events plus the writ
 recurrent network (or the high-pass filter) sees every window so its state stays right; only the
 windows picked by ``voxel.frame_schedule`` are written. ``frames.json``::
 
-    {"method": "learned", "width": W, "height": H, "preprocess": {...}, "frames": [
+    {"method": "learned", "width": W, "height": H, "size_source": "file", "preprocess": {...}, "frames": [
         {"file": "frame_00000.png", "t_us": t1, "t0_us": t0, "t1_us": t1, "window": k, "num_events": n}, ...]}
 
 ``t_us`` is the window's end (event clock): the time the reconstruction shows. Windows are half-open
-``[t0_us, t1_us)``.
+``[t0_us, t1_us)``. ``width``/``height`` are the sensor's, by the one rule of
+``asyncevgs.events.size`` (the file's header, then ``--width/--height``, then scene.json's
+``event_camera``, then the reader's default; sources that state a size must agree), and
+``size_source`` says which ("file", "given", "scene.json" or "assumed").
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from asyncevgs.e2v.preprocess import PreprocessConfig, preprocess_frames
 from asyncevgs.e2v.inputs import model_input_for
 from asyncevgs.e2v.voxel import WindowSpec, count_for_num_frames, frame_schedule, iter_windows
 from asyncevgs.errors import InputError
+from asyncevgs.events.size import SensorSize, resolve_sensor_size, scene_sensor_size
 from asyncevgs.fileio import write_image, write_json
 
 Method = Literal["learned", "hpf", "checkpoint"]
@@ -52,7 +56,7 @@ class E2VRunConfig:
     num_frames: int | None = None  # frames to write; None: scene's RGB count, or every window for a file
     window_us: int | None = None  # duration windows of this length (else count windows)
     events_per_window: int | None = None  # count windows of this size (default 0.35 W H, smaller if needed for num_frames)
-    width: int | None = None  # sensor size override
+    width: int | None = None  # sensor size, where neither the file nor scene.json states it (must agree where they do)
     height: int | None = None
     preprocess: bool = True  # bilateral + brightness balancing
     preprocess_cfg: PreprocessConfig = field(default_factory=PreprocessConfig)
@@ -62,20 +66,22 @@ class E2VRunConfig:
     progress: bool = True  # tqdm bar on stderr
 
 
-def _resolve_input(inp: Path, cfg: E2VRunConfig) -> tuple[Path, int | None, int | None, int | None, float | None]:
-    """(event file, width, height, default frame count, contrast threshold) of a scene folder or file."""
+def _resolve_input(inp: Path, cfg: E2VRunConfig) -> tuple[Path, SensorSize, int | None, float | None]:
+    """(event file, sensor size, default frame count, contrast threshold) of a scene folder or file.
+
+    The size is ``resolve_sensor_size``'s: a file header, ``--width/--height`` and scene.json that
+    disagree are an InputError, as is a size that none of them (nor the format's default) states."""
     if inp.is_dir():
         from asyncevgs.scene import load_scene
 
         scene = load_scene(inp)
         if scene.events is None:
             raise InputError("scene folder has no events.<ext> file", inp)
-        size = scene.event_size
-        w, h = (cfg.width, cfg.height) if cfg.width is not None else (size if size else (None, None))
-        return scene.events, w, h, len(scene.rgb), scene.contrast_threshold
+        size = scene_sensor_size(scene, cfg.width, cfg.height)
+        return scene.events, size, len(scene.rgb), scene.contrast_threshold
     if not inp.exists():
         raise InputError("no such file or folder", inp)
-    return inp, cfg.width, cfg.height, None, None
+    return inp, resolve_sensor_size(inp, None, cfg.width, cfg.height), None, None
 
 
 def _scan(reader: Any) -> tuple[int, int, int]:
@@ -124,7 +130,7 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
 
     Returns a summary: num_frames, windows, frames_per_second (windows reconstructed per second of
     wall time, reading included), seconds, method, network (learned: the shipped network used), fusion
-    (as in ``frames.json``), width, height.
+    (as in ``frames.json``), width, height, size_source.
     With ``method="learned"`` and ``network="auto"`` the noise gate (``gate.py``) reads the stream's
     first second once more and picks the general or the clean network; ``frames.json`` says which
     (``weights``, ``noise_gate``). The clean network's frames get a slow high-pass filter image blended
@@ -147,15 +153,13 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
     if cfg.window_us is not None and cfg.events_per_window is not None:
         raise InputError("give --window-us or --events-per-window, not both")
     cfg.clean_fusion.check()
-    ev_path, w, h, default_frames, contrast = _resolve_input(inp, cfg)
+    ev_path, size, default_frames, contrast = _resolve_input(inp, cfg)
     num_frames = cfg.num_frames if cfg.num_frames is not None else default_frames
     torch.set_num_threads(max(1, cfg.threads))
     t_start = time.perf_counter()
-    reader = open_events(ev_path, w, h)
+    reader = open_events(ev_path, size.width, size.height)
     with reader:
-        if reader.width is None or reader.height is None:
-            raise InputError("the sensor size is unknown: give --width and --height", ev_path)
-        W, H = int(reader.width), int(reader.height)
+        W, H = size
         which, gate = _pick_network(cfg, reader, W, H)
         model = None if cfg.method == "hpf" else _model_for(cfg, which)
         n_total = t_first = t_last = None
@@ -230,6 +234,7 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         "events": str(ev_path),
         "width": W,
         "height": H,
+        "size_source": size.source,
         "windows": {"mode": spec.mode, "events_per_window": spec.events_per_window, "window_us": spec.window_us, "count": k + 1},
         "hpf": {"cutoff_hz": cfg.hpf_cutoff_hz, "contrast": hpf.contrast} if hpf is not None else None,
         "preprocess": dataclasses.asdict(cfg.preprocess_cfg) if cfg.preprocess else None,
@@ -246,4 +251,5 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         "fusion": meta["fusion"],
         "width": W,
         "height": H,
+        "size_source": size.source,
     }

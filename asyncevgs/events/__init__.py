@@ -10,7 +10,7 @@ rpg text (also zipped), .npz, AEDAT4. Writers: our HDF5 layout and EVT 3.0 raw.
 
 from asyncevgs.events.base import EventReader, Events, Triggers
 
-__all__ = ["EventReader", "Events", "Triggers", "open_events", "write_events", "EventWriter"]
+__all__ = ["EventReader", "EventWriter", "Events", "Triggers", "open_events", "write_events"]
 
 
 def __getattr__(name: str):  # lazy, so that importing Events does not import h5py

@@ -92,9 +92,15 @@ class Triggers:
 class EventReader(abc.ABC):
     """One interface over every event file format.
 
-    Subclasses implement ``_iter_raw`` (decoded batches in file order, any size) and set ``format``,
-    ``width``, ``height`` and, where the format knows it without a full scan, ``count``. Everything
-    else (chunking by count or time, time slices, validation of order and coordinates) is shared.
+    Subclasses implement ``_iter_raw`` (decoded batches in file order, any size), set ``format`` and,
+    where the format knows it without a full scan, ``count``, and call ``_settle_size`` with the size
+    their header states (and their format's default, if it has one). Everything else (chunking by
+    count or time, time slices, validation of order and coordinates) is shared.
+
+    The sensor size follows ``asyncevgs.events.size``: a size given to the constructor must agree
+    with the header's (else InputError); ``width``/``height`` are the header's, else the given one,
+    else the format's default, else None, and ``size_source`` says which ("file", "given",
+    "assumed" or None). Stages resolve sizes with ``resolve_sensor_size``, which adds scene.json.
     """
 
     format: str = "unknown"
@@ -103,6 +109,8 @@ class EventReader(abc.ABC):
         self.path = Path(path)
         self.width: int | None = width
         self.height: int | None = height
+        # "file" | "given" | "assumed" | None (unknown), set by _settle_size
+        self.size_source: str | None = None if width is None and height is None else "given"
         self.count: int | None = None  # total CD events, when known without a scan
         self.check_order = True  # False only for tools that repair order (convert --sort)
         self._triggers: list[Triggers] = []
@@ -115,6 +123,16 @@ class EventReader(abc.ABC):
         index may skip batches that end before it (the caller still filters)."""
 
     # --- shared -------------------------------------------------------------------------------
+    def _settle_size(self, stated: tuple[int, int] | None, default: tuple[int, int] | None = None) -> None:
+        """Apply the size rule (``asyncevgs.events.size``) to the header's size ``stated``, the size
+        given to the constructor and the format's ``default``. Raises InputError on a conflict."""
+        from asyncevgs.events.size import settle_size
+
+        given = None if self.width is None and self.height is None else (self.width, self.height)
+        s = settle_size(self.path, stated, given, None, default, required=False, warn=False, fmt=self.format)
+        self.width, self.height = (None, None) if s is None else (s.width, s.height)
+        self.size_source = None if s is None else s.source
+
     def _checked(self, t_start: int | None = None) -> Iterator[Events]:
         """Batches with order and bounds validated; triggers collected on the side."""
         last_t = None

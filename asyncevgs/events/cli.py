@@ -26,7 +26,8 @@ class Info:
     json: bool = False
     """Print one JSON object per file (a list when several files are given)."""
     width: int | None = None
-    """Sensor width, for files whose header does not say (e.g. old raw files, rpg text without a size line)."""
+    """Sensor width, for files whose header does not say (e.g. old raw files, rpg text without a size line);
+    it must agree with the header's where the header states one."""
     height: int | None = None
     """Sensor height (with --width)."""
 
@@ -41,7 +42,7 @@ class Info:
             print(json.dumps(objs[0] if len(objs) == 1 else objs, indent=2))
             return 0
         for i in infos:
-            size = f"{i.width}x{i.height}" if i.width else "unknown (give --width/--height)"
+            size = f"{i.width}x{i.height} ({i.size_source})" if i.width else "unknown (give --width/--height)"
             span = f"{i.t_min_us} .. {i.t_max_us} us ({i.duration_s:.3f} s)" if i.count else "-"
             print(
                 f"{i.path}\n  format      {i.format}\n  sensor      {size}\n  events      {i.count:,}\n"
@@ -69,7 +70,7 @@ class Convert:
     overwrite: bool = False
     """Replace DST if it exists."""
     width: int | None = None
-    """Sensor width, where the input does not say."""
+    """Sensor width, where the input does not say (must agree with the input's header where it does)."""
     height: int | None = None
     """Sensor height, where the input does not say."""
 

@@ -11,8 +11,10 @@ Our layout (``attrs["asyncevgs_format"] == "events"``, version 1)::
     root attrs: asyncevgs_format="events", version=1, width, height, t_origin_us
 
 DSEC (``events/{x,y,t,p}`` with ``t`` relative to the scalar ``t_offset``, ``p`` 0/1, ``ms_to_idx``
-at the root): sensor size is not stored; DSEC's event cameras are 640x480, assumed unless given.
-Compressed DSEC files use Blosc, which ``hdf5plugin`` registers on import.
+at the root): DSEC's own files do not store the sensor size; root attributes ``width``/``height``,
+where present, state it (source "file"). Without them DSEC's 640x480 is the format's default, used
+only when neither ``--width/--height`` nor scene.json states a size (source "assumed"; see
+``asyncevgs.events.size``). Compressed DSEC files use Blosc, which ``hdf5plugin`` registers on import.
 """
 
 from __future__ import annotations
@@ -71,15 +73,26 @@ class H5Reader(EventReader):
             self._t_offset = 0
             self._ms = ev["ms_to_idx"] if "ms_to_idx" in ev else None
             self._t_origin = int(f.attrs.get("t_origin_us", 0))
-            if self.width is None:
-                self.width, self.height = int(f.attrs["width"]), int(f.attrs["height"])
+            self._settle_size(self._root_size())
         else:
             self.format = "dsec-h5"
             self._t_offset = int(f["t_offset"][()]) if "t_offset" in f else 0
             self._ms = f["ms_to_idx"] if "ms_to_idx" in f else None
             self._t_origin = self._t_offset
-            if self.width is None:
-                self.width, self.height = DSEC_SIZE
+            self._settle_size(self._root_size(), DSEC_SIZE)
+
+    def _root_size(self) -> tuple[int, int] | None:
+        """The ``width``/``height`` root attributes (None when both are absent; half a size is an error)."""
+        a = self._f.attrs
+        w, h = a.get("width"), a.get("height")
+        if w is None and h is None:
+            return None
+        if w is None or h is None:
+            raise InputError("HDF5 root attributes give only one of width / height", self.path)
+        try:
+            return int(np.asarray(w).reshape(())), int(np.asarray(h).reshape(()))
+        except (TypeError, ValueError):
+            raise InputError(f"HDF5 root attributes width / height are not integers ({w!r}, {h!r})", self.path) from None
 
     def close(self) -> None:
         f = getattr(self, "_f", None)

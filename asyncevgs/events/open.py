@@ -53,8 +53,9 @@ def sniff_format(path: str | Path) -> str:
 def open_events(
     path: str | Path, width: int | None = None, height: int | None = None, format: Format = "auto"
 ) -> EventReader:
-    """Open an event file of any supported format. ``width``/``height`` override (or supply) the
-    sensor size where the file does not state it."""
+    """Open an event file of any supported format. ``width``/``height`` supply the sensor size where
+    the file does not state it; where it does, they must agree with it (InputError otherwise). Stages
+    that also know a scene.json use ``asyncevgs.events.size.resolve_sensor_size`` first."""
     fmt = sniff_format(path) if format == "auto" else format
     if (width is None) != (height is None):
         raise InputError("give both width and height, or neither", path)

@@ -4,8 +4,10 @@ A raw file is a text header of ``%`` lines (ending at ``% end`` or at the first 
 start with ``%``) followed by little-endian binary words. The encoding is taken from the header:
 ``% format EVT3;height=720;width=1280`` (Metavision >= 2.x) or, in older files, ``% evt 3.0`` with the
 sensor size implied by ``% plugin_name`` / ``% integrator_name`` (gen3 -> 640x480, gen4 / gen41 /
-imx636 -> 1280x720). All encodings and .dat are decoded by
-numba kernels here (EVT 3.0 too: see ``evt3_decode`` for why not the ``evt3`` package).
+imx636 -> 1280x720); either counts as the file's own size (``asyncevgs.events.size``: a given size
+or scene.json must agree with it), and a header with neither leaves the size unknown. All encodings
+and .dat are decoded by numba kernels here (EVT 3.0 too: see ``evt3_decode`` for why not the ``evt3``
+package).
 """
 
 from __future__ import annotations
@@ -116,8 +118,7 @@ class RawReader(EventReader):
         super().__init__(path, width, height)
         self.header = read_raw_header(self.path)
         self.format = {"EVT3": "evt3", "EVT2": "evt2", "EVT21": "evt21", "EVT21-legacy": "evt21-legacy"}[self.header.encoding]
-        if self.width is None and self.height is None:
-            self.width, self.height = self.header.width, self.header.height
+        self._settle_size(None if self.header.width is None else (self.header.width, self.header.height))
         self.file_size = os.path.getsize(self.path)
         word = {"EVT3": 2, "EVT2": 4}.get(self.header.encoding, 8)
         self._word = word
@@ -290,9 +291,8 @@ class DatReader(EventReader):
         if size % 8:
             raise InputError("file is truncated: it ends inside an 8-byte event", self.path, self._start + size - size % 8)
         self.count = size // 8
-        if self.width is None:
-            self.width = _int_or_none(fields.get("width"))
-            self.height = _int_or_none(fields.get("height"))
+        w, h = _int_or_none(fields.get("width")), _int_or_none(fields.get("height"))
+        self._settle_size(None if w is None and h is None else (w, h))
         self._fields = fields
 
     def _iter_raw(self, t_start: int | None = None) -> Iterator[tuple[Events, Triggers]]:

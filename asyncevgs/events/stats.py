@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -11,12 +13,14 @@ from tqdm import tqdm
 from asyncevgs.errors import InputError
 from asyncevgs.events.base import Events, Triggers
 from asyncevgs.events.open import open_events
+from asyncevgs.events.size import resolve_sensor_size
 from asyncevgs.events.writers import EventWriter, WriteFormat
 
 
 @dataclass
 class EventInfo:
-    """Summary of one event file. Sums are over CD events, exact Python ints."""
+    """Summary of one event file. Sums are over CD events, exact Python ints. ``size_source`` says
+    where ``width``/``height`` came from ("file", "given", "scene.json", "assumed"; None: unknown)."""
 
     path: str
     format: str
@@ -33,16 +37,27 @@ class EventInfo:
     duration_s: float
     rate_mev_s: float  # million events per second of recording
     on_fraction: float
+    size_source: str | None = None
 
     def to_json(self) -> dict:
         return asdict(self)
 
 
-def event_info(path: str | Path, width: int | None = None, height: int | None = None, progress: bool = False) -> EventInfo:
-    """Scan ``path`` once and summarise it (validates order and coordinates on the way)."""
+def event_info(
+    path: str | Path,
+    width: int | None = None,
+    height: int | None = None,
+    progress: bool = False,
+    scene_meta: Mapping[str, Any] | None = None,
+) -> EventInfo:
+    """Scan ``path`` once and summarise it (validates order and coordinates on the way).
+
+    The sensor size is ``resolve_sensor_size(path, scene_meta, width, height)``: a conflict is an
+    InputError; a file whose size nothing states is summarised with an unknown size (bounds unchecked)."""
     count = sum_t = sum_x = sum_y = n_on = 0
     t_min = t_max = None
-    with open_events(path, width, height) as r:
+    size = resolve_sensor_size(path, scene_meta, width, height, required=False)
+    with open_events(path, *(size or (None, None))) as r:
         bar = tqdm(total=_size(path), unit="B", unit_scale=True, desc="scan", disable=not progress, leave=False)
         for ev in r.chunks():
             count += len(ev)
@@ -60,7 +75,7 @@ def event_info(path: str | Path, width: int | None = None, height: int | None = 
     dur = (t_max - t_min) / 1e6 if count else 0.0
     return EventInfo(
         str(path), fmt, w, h, count, t_min, t_max, sum_t, sum_x, sum_y, n_on, n_tr, dur,
-        count / dur / 1e6 if dur > 0 else 0.0, n_on / count if count else 0.0,
+        count / dur / 1e6 if dur > 0 else 0.0, n_on / count if count else 0.0, None if size is None else size.source,
     )
 
 
@@ -81,13 +96,14 @@ def convert_events(
 
     ``sort=True`` repairs a stream whose timestamps decrease: it holds the whole stream in memory
     (13 bytes per event) and sorts it stably by time. Without it the copy streams in bounded memory.
+    The sensor size (written into ``dst``'s header) is ``resolve_sensor_size(src, None, width, height)``:
+    a ``width``/``height`` that contradicts ``src``'s header, or a size nothing states, is an InputError.
     """
     src, dst = Path(src), Path(dst)
     if src.resolve() == dst.resolve():
         raise InputError("output would overwrite the input", dst)
-    with open_events(src, width, height) as r:
-        if r.width is None or r.height is None:
-            raise InputError("sensor size unknown: give --width and --height", src)
+    size = resolve_sensor_size(src, None, width, height)
+    with open_events(src, size.width, size.height) as r:
         n = 0
         with EventWriter(dst, r.width, r.height, fmt) as w:
             if sort:

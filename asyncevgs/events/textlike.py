@@ -50,11 +50,11 @@ class TextReader(EventReader):
             raise InputError("file is empty (expected a first line 'W H')", self.path)
         parts = first.split()
         if len(parts) == 2 and all(p.isdigit() for p in parts):
-            if self.width is None:
-                self.width, self.height = int(parts[0]), int(parts[1])
+            self._settle_size((int(parts[0]), int(parts[1])))
             self._skip_first = True
         else:
             self._skip_first = False  # no size line: events from the first line on
+            self._settle_size(None)
 
     def _open(self) -> io.BufferedIOBase:
         if self._zipped:
@@ -119,10 +119,10 @@ class NpzReader(EventReader):
                 raise InputError(f".npz lacks arrays {missing} (needs x, y, t, p)", self.path)
             try:
                 arrs = {k: np.asarray(z[k]).reshape(-1) for k in "xytp"}
-                if self.width is None and "width" in z.files and "height" in z.files:
-                    self.width, self.height = int(z["width"]), int(z["height"])
+                stated = (int(z["width"]), int(z["height"])) if "width" in z.files and "height" in z.files else None
             except Exception as e:
                 raise InputError(f"corrupt .npz member ({type(e).__name__}: {e})", self.path) from None
+        self._settle_size(stated)
         for k in "xy":
             a = arrs[k]
             if a.size and (a.min() < 0 or a.max() > 65535):
@@ -158,8 +158,7 @@ class Aedat4Reader(EventReader):
         if not ev_streams:
             raise InputError("AEDAT4 file has no event stream", self.path)
         self._stream, info = ev_streams[0]
-        if self.width is None:
-            self.width, self.height = int(info["width"]), int(info["height"])
+        self._settle_size((int(info["width"]), int(info["height"])))
 
     def _iter_raw(self, t_start: int | None = None) -> Iterator[tuple[Events, Triggers]]:
         import aedat
