@@ -15,6 +15,10 @@ file and frame at fault.
 
 from __future__ import annotations
 
+import contextlib
+import shutil
+import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -97,3 +101,59 @@ def load_poses(root: str | Path, scene_root: str | Path | None = None) -> Poses:
     rep_path = root / "report.json"
     report = read_json(rep_path) if rep_path.is_file() else {}
     return Poses(root, frames, pts, report)
+
+
+def check_out(out: str | Path, scene_root: Path, overwrite: bool) -> Path:
+    """The poses folder to write, resolved; refused inside the scene, or existing and not empty
+    without ``overwrite`` (checked before any work starts)."""
+    out = Path(out).resolve()
+    if out == scene_root or out.is_relative_to(scene_root):
+        raise InputError("the poses folder must lie outside the scene folder (inputs are never written)", out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
+        raise InputError("exists and is not empty (pass --overwrite to replace it)", out)
+    return out
+
+
+@contextlib.contextmanager
+def staged_folder(out: Path) -> Iterator[Path]:
+    """A temporary sibling of ``out`` to build the folder in; on success it replaces ``out``
+    (renames on one disk), on any failure it is removed and an earlier ``out`` stays untouched."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        yield tmp
+        if out.exists():
+            old = out.with_name(f".{out.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            out.rename(old)
+            tmp.rename(out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def read_e2v_frames(frames_dir: str | Path) -> tuple[Path, list[dict[str, Any]]]:
+    """(folder, its frames.json entries) of an ``e2v run`` folder: each with an integer ``t_us``
+    and an existing ``file``; InputError naming the file otherwise."""
+    frames_dir = Path(frames_dir).resolve()
+    meta_path = frames_dir / "frames.json"
+    if not frames_dir.is_dir():
+        raise InputError("E2V frames folder does not exist", frames_dir)
+    if not meta_path.is_file():
+        raise InputError("not an 'e2v run' folder: frames.json missing", frames_dir)
+    meta = read_json(meta_path)
+    entries = meta.get("frames") if isinstance(meta, dict) else None
+    if not isinstance(entries, list) or not entries:
+        raise InputError("holds no frames", meta_path)
+    for i, e in enumerate(entries):
+        if not isinstance(e, dict) or not isinstance(e.get("t_us"), int) or not isinstance(e.get("file"), str):
+            raise InputError(f"frames[{i}] needs an integer 't_us' and a 'file'", meta_path)
+        if not (frames_dir / e["file"]).is_file():
+            raise InputError(f"frames[{i}]: {e['file']} does not exist", meta_path)
+    ts = [e["t_us"] for e in entries]
+    if any(b <= a for a, b in zip(ts, ts[1:])):
+        raise InputError("frames' t_us must be strictly increasing", meta_path)
+    return frames_dir, entries

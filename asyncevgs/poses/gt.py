@@ -21,8 +21,13 @@ import numpy as np
 
 from asyncevgs.errors import InputError
 from asyncevgs.fileio import write_json
-from asyncevgs.poses.folder import camera_entry
-from asyncevgs.scene import Scene, load_scene, read_json
+from asyncevgs.poses.folder import (
+    camera_entry,
+    check_out,
+    read_e2v_frames,
+    staged_folder,
+)
+from asyncevgs.scene import Scene, load_scene
 
 
 def interpolate_pose(ts: np.ndarray, poses: np.ndarray, t: float) -> np.ndarray:
@@ -47,22 +52,6 @@ def interpolate_pose(ts: np.ndarray, poses: np.ndarray, t: float) -> np.ndarray:
     return out
 
 
-def _read_e2v(frames_dir: Path) -> list[dict[str, Any]]:
-    meta_path = frames_dir / "frames.json"
-    if not meta_path.is_file():
-        raise InputError("not an 'e2v run' folder: frames.json missing", frames_dir)
-    meta = read_json(meta_path)
-    entries = meta.get("frames") if isinstance(meta, dict) else None
-    if not isinstance(entries, list) or not entries:
-        raise InputError("holds no frames", meta_path)
-    for i, e in enumerate(entries):
-        if not isinstance(e, dict) or not isinstance(e.get("t_us"), int) or not isinstance(e.get("file"), str):
-            raise InputError(f"frames[{i}] needs an integer 't_us' and a 'file'", meta_path)
-        if not (frames_dir / e["file"]).is_file():
-            raise InputError(f"frames[{i}]: {e['file']} does not exist", meta_path)
-    return entries
-
-
 def gt_cameras(scene: Scene) -> list[dict[str, Any]]:
     """The scene's ground-truth cameras (``load_scene`` reads gt/cameras.json); InputError without them."""
     if scene.gt_cameras is None:
@@ -84,11 +73,7 @@ def gt_poses(scene_dir: str | Path, out: str | Path, frames_dir: str | Path | No
 
     t_start = time.perf_counter()
     scene = load_scene(scene_dir)
-    out = Path(out).resolve()
-    if out == scene.root or out.is_relative_to(scene.root):
-        raise InputError("the poses folder must lie outside the scene folder (inputs are never written)", out)
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise InputError("exists and is not empty (pass --overwrite to replace it)", out)
+    out = check_out(out, scene.root, overwrite)
     gt = gt_cameras(scene)
     by_file = {f.get("file"): f for f in gt if f.get("camera") == "rgb"}
     frames: list[dict[str, Any]] = []
@@ -98,14 +83,12 @@ def gt_poses(scene_dir: str | Path, out: str | Path, frames_dir: str | Path | No
         if g is None:
             raise InputError(f"gt/cameras.json has no camera for {rel}", scene.root)
         frames.append(camera_entry(g["name"], "rgb", g["K"], g["camera_from_world"], g["width"], g["height"], rel))
+    entries = None if frames_dir is None else read_e2v_frames(frames_dir)
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))  # beside out: the final rename stays on one disk
-    try:
+    with staged_folder(out) as tmp:
         n_event = 0
-        if frames_dir is not None:
-            frames_dir = Path(frames_dir).resolve()
-            entries = _read_e2v(frames_dir)
+        if entries is not None:
+            frames_dir, items = entries
             gte = sorted((f for f in gt if f.get("camera") == "event"), key=lambda f: f["t_us"])
             if len(gte) < 2:
                 raise InputError("gt/cameras.json has fewer than two event cameras to interpolate", scene.root)
@@ -113,7 +96,7 @@ def gt_poses(scene_dir: str | Path, out: str | Path, frames_dir: str | Path | No
             mats = np.array([f["camera_from_world"] for f in gte], np.float64)
             K, W, H = np.asarray(gte[0]["K"], np.float64), gte[0]["width"], gte[0]["height"]
             (tmp / "event_frames").mkdir()
-            for e in entries:
+            for e in items:
                 src = frames_dir / e["file"]
                 with Image.open(src) as im:
                     if im.size != (W, H):
@@ -137,22 +120,14 @@ def gt_poses(scene_dir: str | Path, out: str | Path, frames_dir: str | Path | No
         with tempfile.TemporaryDirectory(prefix="asyncevgs-points-") as work:
             pc, points_report = initial_points(views, Path(work), seed=seed)
         write_points_ply(tmp / "points.ply", pc)
+        n_rgb = len(scene.rgb)
         report = {
             "backend": "gt", "scene": str(scene.root), "frames": None if frames_dir is None else str(frames_dir),
-            "seed": seed, "rgb_frames": len(scene.rgb), "rgb_registered": len(scene.rgb),
+            "seed": seed, "registered": {"rgb": [n_rgb, n_rgb], "event": [n_event, n_event]},
+            "placed_by": {f["name"]: "gt" for f in frames}, "reprojection_px": points_report.get("median_reproj_px"),
+            "rgb_frames": n_rgb, "rgb_registered": n_rgb,
             "event_frames": n_event, "event_registered": n_event, "points": points_report,
             "seconds": round(time.perf_counter() - t_start, 2),
         }
         write_json(tmp / "report.json", report)
-        if out.exists():
-            old = out.with_name(f".{out.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            out.rename(old)
-            tmp.rename(out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return report

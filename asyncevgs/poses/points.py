@@ -189,24 +189,36 @@ def triangulate(views: Sequence[PointView], work_dir: str | Path, seed: int = 0,
             rep["reason"] = f"COLMAP failed: {e}"
             return None
 
-    pids = sorted(rec.points3D.keys())
-    rep["n_triangulated"] = len(pids)
-    if len(pids) < max(min_points, 1):
-        rep["reason"] = f"only {len(pids)} points triangulated (need {min_points})"
+    rep["n_triangulated"] = rec.num_points3D()
+    if rec.num_points3D() < max(min_points, 1):
+        rep["reason"] = f"only {rec.num_points3D()} points triangulated (need {min_points})"
         return None
-    xyz = np.array([rec.points3D[p].xyz for p in pids], dtype=np.float64)
+    return cloud_from_reconstruction(rec, img_dir, files, has_colour, max_points, rep)
+
+
+def cloud_from_reconstruction(rec: Any, img_dir: Path, files: list[str], has_colour: list[bool],
+                              max_points: int, rep: dict[str, Any], colour_mask: list | None = None) -> PointCloud:
+    """A COLMAP reconstruction's points with the confidence and colours of the module docstring.
+    files[i] is image id i + 1's file under img_dir. Drops exact duplicates, keeps the
+    ``max_points`` most confident; adds mean_track_length, median_reproj_px, n_duplicates to rep.
+    ``colour_mask`` (a list, if given) receives whether each kept point was seen by a colour view."""
+    pids = sorted(rec.points3D.keys())
+    xyz = np.array([rec.points3D[p].xyz for p in pids], dtype=np.float64).reshape(-1, 3)
     err = np.array([rec.points3D[p].error for p in pids], dtype=np.float64)
     obs = [(j, el.image_id, el.point2D_idx) for j, p in enumerate(pids) for el in rec.points3D[p].track.elements]
     length = np.bincount([o[0] for o in obs], minlength=len(pids))
     conf = (1.0 - 0.5 ** (length - 1)) / (1.0 + err**2)
-    rgb = _track_colours(rec, obs, len(pids), img_dir, files, has_colour)
-    rep.update(mean_track_length=float(length.mean()), median_reproj_px=float(np.median(err)))
+    rgb, seen_in_colour = _track_colours(rec, obs, len(pids), img_dir, files, has_colour)
+    rep.update(mean_track_length=float(length.mean()) if len(pids) else 0.0,
+               median_reproj_px=float(np.median(err)) if len(pids) else None)
     pc = PointCloud(xyz, rgb, np.clip(conf, 0, 1).astype(np.float32))
     # SIFT gives a keypoint one descriptor per dominant orientation: identical tracks, identical points
     order = np.argsort(-pc.confidence, kind="stable")
-    keep = order[np.sort(np.unique(pc.xyz[order], axis=0, return_index=True)[1])][:max_points]
+    keep = np.sort(order[np.sort(np.unique(pc.xyz[order], axis=0, return_index=True)[1])][:max_points])
     rep["n_duplicates"] = len(pc) - len(np.unique(pc.xyz, axis=0))
-    return pc.take(np.sort(keep))
+    if colour_mask is not None:
+        colour_mask.append(seen_in_colour[keep])
+    return pc.take(keep)
 
 
 def _colmap_options(seed: int) -> dict[str, Any]:
@@ -259,8 +271,9 @@ def _write_database(db_path: Path, views: Sequence[PointView], files: list[str])
 
 
 def _track_colours(rec: Any, obs: list[tuple[int, int, int]], n: int, img_dir: Path,
-                   files: list[str], has_colour: list[bool]) -> np.ndarray:
-    """Mean colour of each point over its RGB observations (all observations where none is RGB)."""
+                   files: list[str], has_colour: list[bool]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean colour of each point over its RGB observations (all observations where none is RGB),
+    and whether any RGB observation contributed [N]."""
     from PIL import Image
 
     sums = np.zeros((2, n, 3))  # [gray views, colour views]
@@ -279,7 +292,7 @@ def _track_colours(rec: Any, obs: list[tuple[int, int, int]], n: int, img_dir: P
         c = int(has_colour[image_id - 1])
         np.add.at(sums[c], js, arr[row, col])
         np.add.at(counts[c], js, 1)
-    return _mean_colour(sums, counts)
+    return _mean_colour(sums, counts), counts[1] > 0
 
 
 def _mean_colour(sums: np.ndarray, counts: np.ndarray) -> np.ndarray:
@@ -358,6 +371,22 @@ def sample_common_view(views: Sequence[PointView], n_points: int, seed: int = 0,
         counts[int(colour), ok] += 1
     rgb = _mean_colour(sums, counts)
     return PointCloud(xyz, rgb, np.full(len(xyz), SAMPLED_CONFIDENCE, np.float32))
+
+
+def colour_by_projection(xyz: np.ndarray, views: Sequence[PointView]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean colour [N, 3] uint8 of world points xyz [N, 3] over the colour views whose image they
+    project into (in front of the camera, inside the image; occlusion is not modelled), and
+    whether any view saw each point [N]."""
+    sums, counts = np.zeros((len(xyz), 3)), np.zeros(len(xyz))
+    for v in views:
+        arr, colour = load_view_image(v)
+        if not colour:
+            continue
+        (col, row), ok = _project(v, xyz)
+        sums[ok] += arr[row[ok], col[ok]]
+        counts[ok] += 1
+    mean = sums / np.maximum(counts, 1)[:, None]
+    return np.clip(np.round(mean), 0, 255).astype(np.uint8), counts > 0
 
 
 def _project(v: PointView, xw: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:

@@ -80,8 +80,10 @@ def test_gt_backend_writes_the_contract(tmp_path: Path) -> None:
 def test_gt_backend_errors(tmp_path: Path, capsys) -> None:
     scene = _scene(tmp_path / "scene")
     (scene / "gt" / "cameras.json").unlink()
-    assert main(["poses", str(scene), "--out", str(tmp_path / "p")]) == 1
+    assert main(["poses", str(scene), "--out", str(tmp_path / "p"), "--backend", "gt"]) == 1
     assert "gt/cameras.json" in capsys.readouterr().err
+    assert main(["poses", str(scene), "--out", str(tmp_path / "p")]) == 1  # auto needs E2V frames
+    assert "--frames E2V_DIR is required" in capsys.readouterr().err
     assert not (tmp_path / "p").exists()
     rep = gt_poses(_scene(tmp_path / "s3"), tmp_path / "new" / "nested" / "poses")  # parents are created
     assert rep["rgb_registered"] == 4 and (tmp_path / "new" / "nested" / "poses" / "points.ply").is_file()

@@ -11,8 +11,15 @@ import pytest
 from PIL import Image
 
 from asyncevgs.errors import InputError
-from asyncevgs.poses.points import (SAMPLED_CONFIDENCE, PointView, default_depth_range, initial_points,
-                                    load_view_image, sample_common_view, triangulate)
+from asyncevgs.poses.points import (
+    SAMPLED_CONFIDENCE,
+    PointView,
+    default_depth_range,
+    initial_points,
+    load_view_image,
+    sample_common_view,
+    triangulate,
+)
 
 BLOBS = np.random.default_rng(0)
 BLOBS = np.concatenate([BLOBS.uniform(-1.5, 1.5, (250, 2)), BLOBS.uniform(0.02, 0.08, (250, 1)),
@@ -217,3 +224,23 @@ def test_sixteen_bit_gray_images(tmp_path: Path) -> None:
     arr, colour = load_view_image(v)
     assert not colour and arr.dtype == np.uint8
     np.testing.assert_array_equal(arr[0], [[0, 0, 0], [255, 255, 255], [100, 100, 100]])
+
+
+def test_colour_by_projection_samples_the_colour_views_that_see_a_point(tmp_path: Path) -> None:
+    from asyncevgs.poses.points import colour_by_projection
+
+    W, H = 40, 30
+    K = np.array([[30.0, 0, 20], [0, 30.0, 15], [0, 0, 1]])
+    red = np.zeros((H, W, 3), np.uint8)
+    red[..., 0] = 200
+    blue = np.zeros((H, W, 3), np.uint8)
+    blue[..., 2] = 100
+    gray = np.full((H, W), 50, np.uint8)
+    views = []
+    for name, img in (("red", red), ("blue", blue), ("gray", gray)):
+        Image.fromarray(img).save(tmp_path / f"{name}.png")
+        views.append(PointView(name, tmp_path / f"{name}.png", K, np.eye(4), W, H))
+    xyz = np.array([[0.0, 0.0, 2.0], [0.0, 0.0, -2.0], [100.0, 0.0, 1.0]])  # seen; behind; outside
+    rgb, seen = colour_by_projection(xyz, views)
+    assert seen.tolist() == [True, False, False]
+    assert rgb[0].tolist() == [100, 0, 50]  # the mean over the two colour views; the gray one is ignored
