@@ -250,24 +250,37 @@ def _write_database(db_path: Path, views: Sequence[PointView], files: list[str])
         for i, (v, f) in enumerate(zip(views, files)):
             key = (v.width, v.height, v.K[0, 0], v.K[1, 1], v.K[0, 2], v.K[1, 2])
             if key not in cam_ids:
-                cid = db.write_camera(pycolmap.Camera(model="PINHOLE", width=v.width, height=v.height,
-                                                      params=list(key[2:])))
-                rig = pycolmap.Rig()
-                rig.add_ref_sensor(pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=cid))
-                if db.write_rig(rig) != cid:
-                    raise RuntimeError("COLMAP database: rig and camera ids diverged")
-                cam_ids[key] = cid
-            cid = cam_ids[key]
-            image_id = db.write_image(pycolmap.Image(name=f, camera_id=cid))
-            frame = pycolmap.Frame()
-            frame.rig_id = cid
-            frame.add_data_id(pycolmap.data_t(sensor_id=pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=cid),
-                                              id=image_id))
-            if image_id != i + 1 or db.write_frame(frame) != image_id:
-                raise RuntimeError("COLMAP database: image and frame ids diverged")
+                cam_ids[key] = db_write_camera(db, pycolmap.Camera(model="PINHOLE", width=v.width, height=v.height,
+                                                                   params=list(key[2:])))
+            db_write_image(db, f, cam_ids[key], i + 1)
     finally:
         db.close()
     return len(cam_ids)
+
+
+def db_write_camera(db: Any, cam: Any) -> int:
+    """Write a camera and its trivial rig (rig id = camera id) into a COLMAP database; its id."""
+    import pycolmap
+
+    cid = db.write_camera(cam)
+    rig = pycolmap.Rig()
+    rig.add_ref_sensor(pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=cid))
+    if db.write_rig(rig) != cid:
+        raise RuntimeError("COLMAP database: rig and camera ids diverged")
+    return cid
+
+
+def db_write_image(db: Any, name: str, camera_id: int, expected_id: int) -> None:
+    """Write an image and its frame (frame id = image id = ``expected_id``) into a COLMAP database."""
+    import pycolmap
+
+    image_id = db.write_image(pycolmap.Image(name=name, camera_id=camera_id))
+    frame = pycolmap.Frame()
+    frame.rig_id = camera_id
+    frame.add_data_id(pycolmap.data_t(sensor_id=pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=camera_id),
+                                      id=image_id))
+    if image_id != expected_id or db.write_frame(frame) != image_id:
+        raise RuntimeError("COLMAP database: image and frame ids diverged")
 
 
 def _track_colours(rec: Any, obs: list[tuple[int, int, int]], n: int, img_dir: Path,

@@ -31,6 +31,8 @@ from asyncevgs.poses.points import (
     _colmap_options,
     _quiet_colmap,
     cloud_from_reconstruction,
+    db_write_camera,
+    db_write_image,
     load_view_image,
 )
 
@@ -140,20 +142,8 @@ class Workspace:
                         cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=im.width, height=im.height,
                                               params=[f0, im.width / 2, im.height / 2])
                         cam.has_prior_focal_length = False
-                    cid = db.write_camera(cam)
-                    rig = pycolmap.Rig()
-                    rig.add_ref_sensor(pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=cid))
-                    if db.write_rig(rig) != cid:
-                        raise RuntimeError("COLMAP database: rig and camera ids diverged")
-                    cam_ids[im.camera] = cid
-                cid = cam_ids[im.camera]
-                image_id = db.write_image(pycolmap.Image(name=f, camera_id=cid))
-                frame = pycolmap.Frame()
-                frame.rig_id = cid
-                frame.add_data_id(pycolmap.data_t(sensor_id=pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=cid),
-                                                  id=image_id))
-                if image_id != i + 1 or db.write_frame(frame) != image_id:
-                    raise RuntimeError("COLMAP database: image and frame ids diverged")
+                    cam_ids[im.camera] = db_write_camera(db, cam)
+                db_write_image(db, f, cam_ids[im.camera], i + 1)
         finally:
             db.close()
         return cam_ids
