@@ -1,0 +1,49 @@
+"""The consistency regularisers of Stage 2 (paper Sec. "Consistency regularization").
+
+- L_reg-r (RGB views): (1/N) sum_i ||g(I_i) - g(I)||^2 + ||g(I) - I'||^2, with I the render at the
+  view's own pose, I_i its N sub-frame renders, I' the captured blurred frame and g a Gaussian
+  blur (sigma ``blur_sigma`` px): the sharp render stays close to its sub-frames and, blurred, to
+  the input.
+- L_reg-e (event views): ||I(P) - G_ref(P)||^2, the render against the frozen Stage 1 model's
+  render of the same view (colour distillation); the reference carries no gradient.
+Means over pixels and channels (and views), like the other losses.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from asyncevgs.errors import check_shape
+from asyncevgs.losses.ssim import _blur, gaussian_window
+
+REG_BLUR_SIGMA = 2.0  # g's sigma in pixels (the paper leaves it open)
+
+
+def gaussian_blur(image: Tensor, sigma: float = REG_BLUR_SIGMA) -> Tensor:
+    """g: Gaussian blur of channels-last images [B, H, W, C] (replicate padding), same shape."""
+    check_shape("image", image, ("B", "H", "W", "C"))
+    r = max(1, int(round(3.0 * sigma)))
+    g = gaussian_window(2 * r + 1, sigma, dtype=image.dtype, device=image.device)
+    x = torch.nn.functional.pad(image.permute(0, 3, 1, 2), (r, r, r, r), mode="replicate")
+    return _blur(x, g, 0).permute(0, 2, 3, 1)
+
+
+def reg_rgb_loss(render: Tensor, sub_renders: Tensor, blurred: Tensor, blur_sigma: float = REG_BLUR_SIGMA) -> Tensor:
+    """L_reg-r; a scalar. render: [B, H, W, C] at the view's own pose; sub_renders: [N, B, H, W, C];
+    blurred: the captured frame [B, H, W, C]."""
+    s = check_shape("render", render, ("B", "H", "W", "C"))
+    n = check_shape("sub_renders", sub_renders, ("N", s["B"], s["H"], s["W"], s["C"]))["N"]
+    check_shape("blurred", blurred, (s["B"], s["H"], s["W"], s["C"]))
+    g_render = gaussian_blur(render, blur_sigma)
+    g_subs = gaussian_blur(sub_renders.reshape(n * s["B"], s["H"], s["W"], s["C"]), blur_sigma)
+    g_subs = g_subs.reshape(n, s["B"], s["H"], s["W"], s["C"])
+    to_subs = ((g_subs - g_render[None]) ** 2).mean()
+    return to_subs + ((g_render - blurred) ** 2).mean()
+
+
+def reg_event_loss(render: Tensor, reference: Tensor) -> Tensor:
+    """L_reg-e; a scalar. render, reference: [B, H, W, C] (the reference is G_ref's render, detached)."""
+    s = check_shape("render", render, ("B", "H", "W", "C"))
+    check_shape("reference", reference, (s["B"], s["H"], s["W"], s["C"]))
+    return ((render - reference.detach()) ** 2).mean()
