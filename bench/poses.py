@@ -47,27 +47,6 @@ def ensure_scene(preset: str, noise: str, seed: int) -> Path:
     return out
 
 
-def gt_frames(scene: Path, out: Path, n: int) -> Path:
-    """An 'e2v run'-like folder of n evenly spaced GT event frames (8-bit, display-stretched)."""
-    from PIL import Image
-
-    cams = json.loads((scene / "gt" / "cameras.json").read_text())
-    ev = sorted((c for c in cams if c["camera"] == "event"), key=lambda c: c["t_us"])
-    pick = np.unique(np.round(np.linspace(0, len(ev) - 1, n)).astype(int))
-    shutil.rmtree(out, ignore_errors=True)
-    out.mkdir(parents=True)
-    frames = []
-    for i in pick:
-        a = np.asarray(Image.open(scene / ev[i]["file"]), np.float64) / 65535.0
-        lo, hi = np.percentile(a, [1, 99])
-        g = np.clip((a - lo) / max(hi - lo, 1e-9), 0, 1) ** (1 / 2.2)
-        f = f"frame_{len(frames):05d}.png"
-        Image.fromarray(np.round(g * 255).astype(np.uint8)).save(out / f)
-        frames.append({"file": f, "t_us": int(ev[i]["t_us"])})
-    (out / "frames.json").write_text(json.dumps({"method": "gt (bench only: reads gt/)", "frames": frames}))
-    return out
-
-
 def e2v_frames(scene: Path, out: Path, n: int, method: str) -> tuple[Path, float]:
     t0 = time.perf_counter()
     if not (out / "frames.json").is_file():
@@ -79,33 +58,13 @@ def e2v_frames(scene: Path, out: Path, n: int, method: str) -> tuple[Path, float
 
 
 def errors(scene: Path, poses_dir: Path) -> dict:
-    from asyncevgs.evaluate.align import fit_sim3, pose_errors
-    from asyncevgs.poses.gt import interpolate_pose
+    from asyncevgs.poses.gt import gt_event_trajectory, gt_pose_errors
+    from asyncevgs.scene import load_scene
 
-    cams = json.loads((scene / "gt" / "cameras.json").read_text())
-    est = json.loads((poses_dir / "cameras.json").read_text())
-    gte = sorted((c for c in cams if c["camera"] == "event"), key=lambda c: c["t_us"])
-    ts = np.array([c["t_us"] for c in gte], float)
-    mats = np.array([c["camera_from_world"] for c in gte])
-    by_file = {c["file"]: np.array(c["camera_from_world"]) for c in cams if c["camera"] == "rgb"}
-    out: dict = {}
-    sims = {}
-    for cam in ("rgb", "event"):
-        fr = [f for f in est if f["camera"] == cam]
-        if len(fr) < 3:
-            out[cam] = None
-            continue
-        fr = [f for f in fr if cam == "rgb" or ts[0] <= f["t_us"] <= ts[-1]]  # GT covers its own time range
-        E = np.array([f["camera_from_world"] for f in fr])
-        G = np.array([interpolate_pose(ts, mats, f["t_us"]) if cam == "event" else by_file[f["file"]] for f in fr])
-        S = fit_sim3(E, G)
-        sims[cam] = S
-        e = pose_errors(S.apply_camera_from_world(E), G)
-        c = np.array([np.linalg.inv(g)[:3, 3] for g in G])
-        ext = float(np.ptp(c, axis=0).max())
-        ce = 100 * e["centre_error"] / ext
-        out[cam] = {"n": len(fr), "centre_pct_median": float(np.median(ce)), "centre_pct_max": float(ce.max()),
-                    "rot_deg_median": float(np.median(e["rotation_error_deg"])), "rot_deg_max": float(e["rotation_error_deg"].max())}
+    sc = load_scene(scene)
+    out, sims = gt_pose_errors(sc, json.loads((poses_dir / "cameras.json").read_text()))
+    gte = sorted((c for c in sc.gt_cameras if c["camera"] == "event"), key=lambda c: c["t_us"])
+    mats = gt_event_trajectory(sc).camera_from_world
     if "event" in sims:
         out["points_surface"] = surface_distance(scene, poses_dir, sims["event"], gte)
     rig_path = poses_dir / "rig.json"
@@ -169,6 +128,8 @@ def main() -> int:
     args = ap.parse_args()
     from asyncevgs.errors import InputError
     from asyncevgs.poses.estimate import estimate_poses
+    from asyncevgs.poses.gt import gt_event_frames
+    from asyncevgs.scene import load_scene
 
     isa = cpu_isa()
     work = RESULTS / "poses_work"
@@ -181,7 +142,7 @@ def main() -> int:
                 fdir = work / f"{preset}_{noise}" / fr
                 e2v_s = None
                 if fr == "gt-frames":
-                    gt_frames(scene, fdir, n)
+                    gt_event_frames(load_scene(scene), fdir, n)
                 else:
                     fdir, e2v_s = e2v_frames(scene, fdir, n, "hpf" if fr == "hpf" else "learned")
                 for be in args.backends:

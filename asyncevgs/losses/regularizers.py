@@ -11,11 +11,10 @@ Means over pixels and channels (and views), like the other losses.
 
 from __future__ import annotations
 
-import torch
 from torch import Tensor
 
 from asyncevgs.errors import check_shape
-from asyncevgs.losses.ssim import _blur, gaussian_window
+from asyncevgs.losses.ssim import gaussian_blur_replicate
 
 REG_BLUR_SIGMA = 2.0  # g's sigma in pixels (the paper leaves it open)
 
@@ -23,10 +22,7 @@ REG_BLUR_SIGMA = 2.0  # g's sigma in pixels (the paper leaves it open)
 def gaussian_blur(image: Tensor, sigma: float = REG_BLUR_SIGMA) -> Tensor:
     """g: Gaussian blur of channels-last images [B, H, W, C] (replicate padding), same shape."""
     check_shape("image", image, ("B", "H", "W", "C"))
-    r = max(1, int(round(3.0 * sigma)))
-    g = gaussian_window(2 * r + 1, sigma, dtype=image.dtype, device=image.device)
-    x = torch.nn.functional.pad(image.permute(0, 3, 1, 2), (r, r, r, r), mode="replicate")
-    return _blur(x, g, 0).permute(0, 2, 3, 1)
+    return gaussian_blur_replicate(image.permute(0, 3, 1, 2), sigma).permute(0, 2, 3, 1)
 
 
 def reg_rgb_loss(render: Tensor, sub_renders: Tensor, blurred: Tensor, blur_sigma: float = REG_BLUR_SIGMA) -> Tensor:

@@ -8,6 +8,8 @@ Constants K1 = 0.01, K2 = 0.03; population (biased) local statistics, i.e. skima
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -39,6 +41,13 @@ def _blur(t: Tensor, g: Tensor, pad: int) -> Tensor:
     wy = g.view(1, 1, k, 1).expand(c, 1, k, 1)
     t = F.conv2d(t, wx, padding=(0, pad), groups=c)
     return F.conv2d(t, wy, padding=(pad, 0), groups=c)
+
+
+def gaussian_blur_replicate(x: Tensor, sigma: float) -> Tensor:
+    """Gaussian blur of x [B, C, H, W] (window 2 ceil(3 sigma) + 1, replicate padding), same shape."""
+    r = max(1, math.ceil(3.0 * sigma))
+    g = gaussian_window(2 * r + 1, sigma, dtype=x.dtype, device=x.device)
+    return _blur(F.pad(x, (r, r, r, r), mode="replicate"), g, 0)
 
 
 def ssim_map(

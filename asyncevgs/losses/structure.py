@@ -29,7 +29,7 @@ from torch import Tensor
 
 from asyncevgs.errors import InputError, check_shape
 from asyncevgs.losses.events import to_gray
-from asyncevgs.losses.ssim import _blur, gaussian_window, ssim_map
+from asyncevgs.losses.ssim import gaussian_blur_replicate, ssim_map
 
 
 @dataclass(frozen=True)
@@ -47,13 +47,6 @@ class StructureConfig:
     dilation: int = 0  # W: max-pool kernel (odd; 0 or 1: none)
     window_size: int = 11  # SSIM_cs window
     window_sigma: float = 1.5
-
-
-def _gauss(x: Tensor, sigma: float) -> Tensor:
-    """Gaussian blur of x [B, C, H, W] (window 2 ceil(3 sigma) + 1, replicate padding)."""
-    r = max(1, int(torch.ceil(torch.tensor(3.0 * sigma)).item()))
-    g = gaussian_window(2 * r + 1, sigma, dtype=x.dtype, device=x.device)
-    return _blur(F.pad(x, (r, r, r, r), mode="replicate"), g, 0)
 
 
 def _minmax(x: Tensor) -> Tensor:
@@ -75,8 +68,8 @@ def structure(image: Tensor, cfg: StructureConfig = StructureConfig()) -> Tensor
     """S: the structure map [B, H, W, 1] in [0, 1] of channels-last images [B, H, W, C] (C = 3 or 1)."""
     check_shape("image", image, ("B", "H", "W", "C"))
     y = to_gray(image).permute(0, 3, 1, 2)
-    mu = _gauss(y, cfg.local_sigma)
-    var = (_gauss(y * y, cfg.local_sigma) - mu * mu).clamp_min(0)
+    mu = gaussian_blur_replicate(y, cfg.local_sigma)
+    var = (gaussian_blur_replicate(y * y, cfg.local_sigma) - mu * mu).clamp_min(0)
     s = (y - mu) / (var.sqrt() + cfg.local_c)
     return _minmax(s).permute(0, 2, 3, 1)
 
@@ -96,8 +89,8 @@ def confidence(event_frame: Tensor, cfg: StructureConfig = StructureConfig()) ->
         raise InputError(f"confidence: dilation must be 0 or an odd kernel size, got {cfg.dilation}")
     with torch.no_grad():
         i = to_gray(event_frame).permute(0, 3, 1, 2)
-        ms = robust_normalise(_sobel_magnitude(_gauss(i, cfg.small_sigma)), cfg.robust_quantiles)
-        ml = robust_normalise(_sobel_magnitude(_gauss(i, cfg.large_sigma)), cfg.robust_quantiles)
+        ms = robust_normalise(_sobel_magnitude(gaussian_blur_replicate(i, cfg.small_sigma)), cfg.robust_quantiles)
+        ml = robust_normalise(_sobel_magnitude(gaussian_blur_replicate(i, cfg.large_sigma)), cfg.robust_quantiles)
         p = torch.clamp(ml / (ms + 1e-6), max=1.0) ** cfg.gamma
         tau = torch.quantile(ml.flatten(1), cfg.gate_quantile, dim=1).view(-1, 1, 1, 1)
         g = torch.sigmoid(cfg.gate_sharpness * (ml - tau))

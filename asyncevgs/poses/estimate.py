@@ -177,8 +177,8 @@ def _focal_search(ws: Workspace, m: Map, names: list[str], w: int, h: int, min_i
     return np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
 
 
-def _rig(inp: _Inputs, ws: Workspace, cfg: EstimateConfig, report: dict[str, Any]) -> tuple[dict, dict, dict]:
-    """Poses (name -> camera_from_world), intrinsics per camera, placed_by; fills report."""
+def _rig(inp: _Inputs, ws: Workspace, cfg: EstimateConfig, report: dict[str, Any]) -> tuple[dict, dict, dict, RigFit]:
+    """Poses (name -> camera_from_world), intrinsics per camera, placed_by and the rig; fills report."""
     ev_names = [e.name for e in inp.event]
     ws.match(sequential_pairs(ev_names, cfg.overlap))
     m = ws.map_global(ev_names)
@@ -262,10 +262,9 @@ def _rig(inp: _Inputs, ws: Workspace, cfg: EstimateConfig, report: dict[str, Any
                 poses[n], placed[n] = r[0], "pnp"
                 n_pnp += 1
     report["rig"] = dict(fit.to_json(), rgb_time_source=t_source)
-    report["rig_fit"] = fit
     report["event_map"] = {"registered_by_sfm": len(reg), "points": len(m.xyz), **m.info}
     report["rgb_pnp_final"] = n_pnp
-    return poses, K, placed
+    return poses, K, placed, fit
 
 
 def _link_rgb_sfm(inp: _Inputs, ws: Workspace, traj: Trajectory, t_rgb: np.ndarray, cfg: EstimateConfig,
@@ -337,10 +336,10 @@ def estimate_poses(scene_dir: str | Path, frames_dir: str | Path, out: str | Pat
                                                                     for c, k in inp.K.items()}}
     with tempfile.TemporaryDirectory(prefix="asyncevgs-poses-") as work:
         ws = Workspace(inp.event + inp.rgb, work, inp.K, seed=seed, max_features=cfg.max_features)
-        ran = backend
+        ran, fit = backend, None
         if backend in ("auto", "rig"):
             try:
-                poses, K, placed = _rig(inp, ws, cfg, report)
+                poses, K, placed, fit = _rig(inp, ws, cfg, report)
                 ran = "rig"
             except InputError as e:
                 if backend == "rig":
@@ -353,7 +352,6 @@ def estimate_poses(scene_dir: str | Path, frames_dir: str | Path, out: str | Pat
         pts_rep: dict[str, Any] = {}
         pc = ws.triangulate(poses, K, report=pts_rep)
         report["backend"] = ran
-        fit: RigFit | None = report.pop("rig_fit", None)
 
         frames = []
         for r, rel in zip(inp.rgb, inp.rgb_files):

@@ -27,28 +27,75 @@ from asyncevgs.poses.folder import (
     read_e2v_frames,
     staged_folder,
 )
+from asyncevgs.poses.rig import Trajectory
 from asyncevgs.scene import Scene, load_scene
 
 
 def interpolate_pose(ts: np.ndarray, poses: np.ndarray, t: float) -> np.ndarray:
-    """camera_from_world [4,4] at time ``t`` from poses [M,4,4] at sorted times ``ts`` [M].
-
-    Interpolates the camera-to-world motion on SE(3) piecewise: slerp of the rotation, linear
-    centre. Times outside [ts[0], ts[-1]] are refused (no extrapolation).
-    """
-    from scipy.spatial.transform import Rotation, Slerp
-
+    """camera_from_world [4,4] at time ``t`` from poses [M,4,4] at sorted times ``ts`` [M]:
+    :class:`asyncevgs.poses.rig.Trajectory`'s SE(3) interpolation (rotation slerp, linear centre).
+    Times outside [ts[0], ts[-1]] are refused (no extrapolation)."""
     if not ts[0] <= t <= ts[-1]:
         raise InputError(f"time {t} outside the ground-truth range [{ts[0]}, {ts[-1]}]")
-    j = int(np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 2))
-    t0, t1 = float(ts[j]), float(ts[j + 1])
-    a = 0.0 if t1 == t0 else (t - t0) / (t1 - t0)
-    wc = np.linalg.inv(poses[j : j + 2])  # world_from_camera
-    rot = Slerp([0.0, 1.0], Rotation.from_matrix(wc[:, :3, :3]))([a]).as_matrix()[0]
-    c = (1 - a) * wc[0, :3, 3] + a * wc[1, :3, 3]
-    out = np.eye(4)
-    out[:3, :3] = rot.T
-    out[:3, 3] = -rot.T @ c
+    return Trajectory(ts, poses).at([t])[0]
+
+
+def gt_event_trajectory(scene: Scene) -> Trajectory:
+    """The GT event camera's path (slerp + linear between its GT frames); InputError without two."""
+    gte = sorted((f for f in gt_cameras(scene) if f.get("camera") == "event"), key=lambda f: f["t_us"])
+    if len(gte) < 2:
+        raise InputError("gt/cameras.json has fewer than two event cameras to interpolate", scene.root)
+    return Trajectory(np.array([f["t_us"] for f in gte], np.float64),
+                      np.array([f["camera_from_world"] for f in gte], np.float64))
+
+
+def gt_pose_errors(scene: Scene, frames: list[dict[str, Any]]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Errors of estimated cameras (cameras.json entries) against the scene's GT, per camera
+    after that camera's own similarity fit (evaluate.align.fit_sim3, centres and rotations):
+    ``({"rgb" | "event": {n, centre_pct_median, centre_pct_max, rot_deg_median, rot_deg_max} or
+    None}, {camera: its Sim3})``, centres in % of the GT trajectory's extent. Event frames
+    outside the GT time range are left out. For benchmarks and tests only: it reads gt/."""
+    from asyncevgs.evaluate.align import fit_sim3, pose_errors
+
+    traj = gt_event_trajectory(scene)
+    lo, hi = traj.t_us[0], traj.t_us[-1]
+    by_file = {c["file"]: np.asarray(c["camera_from_world"]) for c in gt_cameras(scene) if c["camera"] == "rgb"}
+    out: dict[str, Any] = {}
+    sims: dict[str, Any] = {}
+    for cam in ("rgb", "event"):
+        fr = [f for f in frames if f["camera"] == cam and (cam == "rgb" or lo <= f["t_us"] <= hi)]
+        if len(fr) < 3:
+            out[cam] = None
+            continue
+        E = np.array([f["camera_from_world"] for f in fr])
+        G = traj.at([f["t_us"] for f in fr]) if cam == "event" else np.array([by_file[f["file"]] for f in fr])
+        sims[cam] = fit_sim3(E, G)
+        e = pose_errors(sims[cam].apply_camera_from_world(E), G)
+        ext = float(np.ptp(np.linalg.inv(G)[:, :3, 3], axis=0).max())
+        ce = 100 * e["centre_error"] / ext
+        out[cam] = {"n": len(fr), "centre_pct_median": float(np.median(ce)), "centre_pct_max": float(ce.max()),
+                    "rot_deg_median": float(np.median(e["rotation_error_deg"])),
+                    "rot_deg_max": float(e["rotation_error_deg"].max())}
+    return out, sims
+
+
+def gt_event_frames(scene: Scene, out: str | Path, n: int) -> Path:
+    """An 'e2v run'-like folder of n evenly spaced GT event frames (8-bit, percentile-stretched,
+    gamma 1/2.2): a perfect E2V, for benchmarks and tests only (it reads gt/)."""
+    from PIL import Image
+
+    ev = sorted((c for c in gt_cameras(scene) if c["camera"] == "event"), key=lambda c: c["t_us"])
+    out = Path(out)
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    frames = []
+    for k, i in enumerate(np.unique(np.round(np.linspace(0, len(ev) - 1, n)).astype(int))):
+        a = np.asarray(Image.open(scene.root / ev[i]["file"]), np.float64) / 65535.0
+        lo, hi = np.percentile(a, [1, 99])
+        g = np.clip((a - lo) / max(hi - lo, 1e-9), 0, 1) ** (1 / 2.2)
+        Image.fromarray(np.round(g * 255).astype(np.uint8)).save(out / f"frame_{k:05d}.png")
+        frames.append({"file": f"frame_{k:05d}.png", "t_us": int(ev[i]["t_us"])})
+    write_json(out / "frames.json", {"method": "gt (benchmarks and tests only: reads gt/)", "frames": frames})
     return out
 
 
@@ -89,12 +136,10 @@ def gt_poses(scene_dir: str | Path, out: str | Path, frames_dir: str | Path | No
         n_event = 0
         if entries is not None:
             frames_dir, items = entries
-            gte = sorted((f for f in gt if f.get("camera") == "event"), key=lambda f: f["t_us"])
-            if len(gte) < 2:
-                raise InputError("gt/cameras.json has fewer than two event cameras to interpolate", scene.root)
-            ts = np.array([f["t_us"] for f in gte], np.float64)
-            mats = np.array([f["camera_from_world"] for f in gte], np.float64)
-            K, W, H = np.asarray(gte[0]["K"], np.float64), gte[0]["width"], gte[0]["height"]
+            traj = gt_event_trajectory(scene)
+            ts = traj.t_us
+            ev0 = next(f for f in gt if f.get("camera") == "event")
+            K, W, H = np.asarray(ev0["K"], np.float64), ev0["width"], ev0["height"]
             (tmp / "event_frames").mkdir()
             for e in items:
                 src = frames_dir / e["file"]
@@ -106,7 +151,7 @@ def gt_poses(scene_dir: str | Path, out: str | Path, frames_dir: str | Path | No
                 name = f"event/{Path(e['file']).stem}"
                 rel = f"event_frames/{Path(e['file']).name}"
                 shutil.copyfile(src, tmp / rel)
-                frames.append(camera_entry(name, "event", K, interpolate_pose(ts, mats, e["t_us"]), W, H, rel, e["t_us"]))
+                frames.append(camera_entry(name, "event", K, traj.at([e["t_us"]])[0], W, H, rel, e["t_us"]))
                 n_event += 1
             if n_event == 0:
                 raise InputError("no E2V frame lies inside the ground truth's time range", frames_dir)

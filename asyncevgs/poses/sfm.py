@@ -50,6 +50,10 @@ class SfmImage:
     width: int
     height: int
 
+    @property
+    def image_path(self) -> Path:  # what points.load_view_image reads
+        return Path(self.path)
+
 
 @dataclass
 class Map:
@@ -106,7 +110,7 @@ class Workspace:
         files: list[str] = []
         self.has_colour: list[bool] = []
         for im in self.images:  # normalised 8-bit copies under the image name (+ .png)
-            arr, colour = load_view_image(_as_view(im))
+            arr, colour = load_view_image(im)
             f = self.img_dir / f"{im.name}.png"
             f.parent.mkdir(parents=True, exist_ok=True)
             Image.fromarray(arr if colour else arr[..., 0]).save(f)
@@ -456,12 +460,3 @@ class Workspace:
         pc = cloud_from_reconstruction(rec, self.img_dir, self.files, self.has_colour, max_points, rep, mask)
         self.seen_in_colour = mask[0]
         return pc
-
-
-def _as_view(im: SfmImage) -> Any:
-    """A minimal object with what points.load_view_image reads."""
-
-    class _V:
-        name, image_path, width, height = im.name, Path(im.path), im.width, im.height
-
-    return _V()

@@ -11,27 +11,10 @@ import pytest
 from PIL import Image
 
 from asyncevgs.errors import InputError
-from asyncevgs.evaluate.align import fit_sim3, pose_errors
 from asyncevgs.poses.estimate import estimate_poses, rgb_times_us
 from asyncevgs.poses.folder import load_poses
-from asyncevgs.poses.gt import interpolate_pose
+from asyncevgs.poses.gt import gt_event_frames, gt_pose_errors
 from asyncevgs.scene import load_scene
-
-
-def _gt_frames(scene: Path, out: Path, n: int) -> Path:
-    """An 'e2v run'-like folder of n evenly spaced GT event frames (tests only: reads gt/)."""
-    cams = json.loads((scene / "gt" / "cameras.json").read_text())
-    ev = sorted((c for c in cams if c["camera"] == "event"), key=lambda c: c["t_us"])
-    out.mkdir(parents=True)
-    frames = []
-    for k, i in enumerate(np.unique(np.round(np.linspace(0, len(ev) - 1, n)).astype(int))):
-        a = np.asarray(Image.open(scene / ev[i]["file"]), np.float64) / 65535.0
-        lo, hi = np.percentile(a, [1, 99])
-        g = np.clip((a - lo) / max(hi - lo, 1e-9), 0, 1) ** (1 / 2.2)
-        Image.fromarray(np.round(g * 255).astype(np.uint8)).save(out / f"frame_{k:05d}.png")
-        frames.append({"file": f"frame_{k:05d}.png", "t_us": int(ev[i]["t_us"])})
-    (out / "frames.json").write_text(json.dumps({"frames": frames}))
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -48,21 +31,13 @@ def sim(tmp_path_factory) -> tuple[Path, Path]:
                     noise="clean", seed=1, rgb=RgbCameraConfig(width=160, height=96),
                     event=EventCameraConfig(width=160, height=96), gt_event_rate_hz=40.0)
     simulate(cfg, root / "scene", progress=False)
-    return root / "scene", _gt_frames(root / "scene", root / "frames", 30)
+    return root / "scene", gt_event_frames(load_scene(root / "scene"), root / "frames", 30)
 
 
 def _errors(scene: Path, poses: Path, cam: str) -> tuple[float, float]:
     """Median centre error (% of the GT extent) and rotation error (deg) after a Sim3 fit."""
-    gt = load_scene(scene).gt_cameras
-    est = [f for f in json.loads((poses / "cameras.json").read_text()) if f["camera"] == cam]
-    gte = sorted((c for c in gt if c["camera"] == "event"), key=lambda c: c["t_us"])
-    ts, mats = np.array([c["t_us"] for c in gte], float), np.array([c["camera_from_world"] for c in gte])
-    by_file = {c["file"]: c["camera_from_world"] for c in gt if c["camera"] == "rgb"}
-    E = np.array([f["camera_from_world"] for f in est])
-    G = np.array([interpolate_pose(ts, mats, f["t_us"]) if cam == "event" else by_file[f["file"]] for f in est])
-    e = pose_errors(fit_sim3(E, G).apply_camera_from_world(E), G)
-    ext = np.ptp(np.array([np.linalg.inv(g)[:3, 3] for g in G]), axis=0).max()
-    return float(100 * np.median(e["centre_error"]) / ext), float(np.median(e["rotation_error_deg"]))
+    e = gt_pose_errors(load_scene(scene), json.loads((poses / "cameras.json").read_text()))[0][cam]
+    return e["centre_pct_median"], e["rot_deg_median"]
 
 
 def test_rig_poses_every_frame_of_both_cameras(sim, tmp_path):
