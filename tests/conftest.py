@@ -127,3 +127,18 @@ def toy():
 
     return SimpleNamespace(K=K_TOY, W=W, H=H, render=render_toy, cameras=toy_cameras, gaussians=toy_gaussians,
                            make_scene=make_toy_scene)
+
+
+@pytest.fixture(scope="session")
+def event_scene(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """(scene, poses): the simulator's tiny scene (96x64, 0.4 s, 6 RGB frames, events) and its ``gt``
+    poses folder with 8 GT event frames as event views, for Stage 2's tests."""
+    from asyncevgs.poses.gt import gt_event_frames, gt_poses
+    from asyncevgs.scene import load_scene
+    from asyncevgs.synth.simulate import SimConfig, simulate
+
+    root = tmp_path_factory.mktemp("event_scene")
+    simulate(SimConfig.tiny(), root / "scene", progress=False)
+    gt_event_frames(load_scene(root / "scene"), root / "frames", 8)
+    gt_poses(root / "scene", root / "poses", frames_dir=root / "frames")
+    return root / "scene", root / "poses"

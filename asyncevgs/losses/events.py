@@ -43,8 +43,9 @@ def event_loss(render_start: Tensor, render_end: Tensor, event_counts: Tensor, c
     check_shape("event_counts", event_counts, (s["B"], s["H"], s["W"]))
     if not isinstance(contrast, Tensor) and not contrast > 0:
         raise InputError(f"event_loss: contrast must be > 0, got {contrast!r}")
-    ls = torch.log(to_gray(render_start)[..., 0] + LOG_EPS)
-    le = torch.log(to_gray(render_end)[..., 0] + LOG_EPS)
+    # renders are unclamped (SH colours can undershoot): clamp at 0 so that the log is defined
+    ls = torch.log(to_gray(render_start)[..., 0].clamp_min(0) + LOG_EPS)
+    le = torch.log(to_gray(render_end)[..., 0].clamp_min(0) + LOG_EPS)
     r = le - ls - contrast * event_counts.to(ls.dtype)
     if mask is None:
         return (r * r).mean()

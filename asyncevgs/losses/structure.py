@@ -70,7 +70,8 @@ def structure(image: Tensor, cfg: StructureConfig = StructureConfig()) -> Tensor
     y = to_gray(image).permute(0, 3, 1, 2)
     mu = gaussian_blur_replicate(y, cfg.local_sigma)
     var = (gaussian_blur_replicate(y * y, cfg.local_sigma) - mu * mu).clamp_min(0)
-    s = (y - mu) / (var.sqrt() + cfg.local_c)
+    # + (c / 100)^2 inside the root: sqrt's gradient at 0 is infinite, and flat regions have var = 0
+    s = (y - mu) / ((var + (0.01 * cfg.local_c) ** 2).sqrt() + cfg.local_c)
     return _minmax(s).permute(0, 2, 3, 1)
 
 

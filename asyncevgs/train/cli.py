@@ -14,13 +14,23 @@ from asyncevgs.errors import InputError
 
 @dataclass
 class Train:
-    """Train a 3DGS scene on the RGB views of a poses folder; writes a run folder.
+    """Train a 3DGS scene from a poses folder; writes a run folder.
 
-    Methods: 3dgs (vanilla: L1 + D-SSIM on the blurred frames) and deblurgs (Deblurring-3DGS, the
-    paper's Stage 1: a deblur MLP renders 5 sub-frames averaged into each blurred frame). Presets:
-    cpu (1500 steps, up to 320 px wide, at most 20k Gaussians; a 320x180, 30-frame scene takes about
-    2.5 min with 3dgs and 8.5 min with deblurgs on 2 cores) and paper (10k steps, full resolution,
-    CUDA). Kill-safe: checkpoints every 250 steps (cpu) and on Ctrl-C / SIGTERM; --resume goes on.
+    Methods (same trainer, poses and initial points):
+      3dgs      vanilla 3DGS: L1 + D-SSIM on the blurred RGB frames
+      deblurgs  Deblurring-3DGS, the paper's Stage 1: a deblur MLP renders 5 sub-frames averaged
+                into each blurred frame (L_blur)
+      lsenerf   the paper's LSENeRF*: deblurgs + L_evs on the event views (no pose refinement)
+      ours      AsyncEvGS: Stage 1 (deblurgs, frozen as the colour reference G_ref), then a fresh 3DGS
+                on RGB + event views with L_blur, L_struct, L_evs, L_reg-r, L_reg-e and every view's
+                pose refined; ours-no-pose-opt / -no-reg-r / -no-struct / -no-reg-e are its ablations.
+
+    The event methods need event views in the poses folder ('asyncevgs poses --frames E2V_DIR') and
+    read the scene's event file for the event counts (cached in RUN/cache/).
+    Presets: cpu (up to 320 px wide, at most 20k Gaussians; 3dgs / deblurgs 1500 steps, about 2.5 / 8.5
+    min on a 320x180, 30-frame scene on 2 cores; lsenerf / ours: see README) and paper (Stage 1 10k,
+    Stage 2 30k steps, full resolution, CUDA). Kill-safe: checkpoints every 250 steps (cpu) and on
+    Ctrl-C / SIGTERM; --resume goes on.
     """
 
     scene: tyro.conf.Positional[Path]
@@ -29,8 +39,9 @@ class Train:
     """A poses folder written by 'asyncevgs poses'."""
     out: Path
     """The run folder to write."""
-    method: Literal["3dgs", "deblurgs"] = "3dgs"
-    """3dgs or deblurgs (Stage 1 of the paper; also the Deblurring-3DGS baseline)."""
+    method: Literal["3dgs", "deblurgs", "lsenerf", "ours", "ours-no-pose-opt", "ours-no-reg-r", "ours-no-struct",
+                    "ours-no-reg-e"] = "3dgs"
+    """The method (see above)."""
     preset: Literal["cpu", "paper"] = "cpu"
     """Schedule, resolution and Gaussian cap (cpu) or the paper's Stage 1 (paper, needs --device cuda)."""
     seed: int = 0
@@ -40,7 +51,23 @@ class Train:
     overwrite: bool = False
     """Replace an existing run folder."""
     max_steps: int | None = None
-    """Stop after this many steps of the preset's schedule (the schedule is not rescaled)."""
+    """Stop after this many steps of the preset's schedule (the schedule is not rescaled); for ours the cap
+    is on Stage 1 + Stage 2, split in their schedules' proportion."""
+    stage1: Path | None = None
+    """ours: reuse this run folder's stage1.ckpt (a deblurgs or ours run) as G_ref instead of training Stage 1."""
+    no_pose_opt: bool = False
+    """ours: do not refine the views' poses (the ablation ours-no-pose-opt)."""
+    no_reg_r: bool = False
+    """ours: drop L_reg-r (ours-no-reg-r)."""
+    no_struct: bool = False
+    """ours: drop L_struct (ours-no-struct)."""
+    no_reg_e: bool = False
+    """ours: drop L_reg-e (ours-no-reg-e)."""
+    contrast: float | None = None
+    """lsenerf / ours: the contrast threshold c of L_evs (default: scene.json's event_camera.contrast_threshold,
+    0.2 when unknown)."""
+    learn_contrast: bool = False
+    """lsenerf / ours: learn c (starting from the value above)."""
     device: Literal["cpu", "cuda"] | None = None
     """Override the preset's device."""
     motion: Literal["synthetic", "real"] = "real"
@@ -54,8 +81,24 @@ class Train:
     def config(self):
         from asyncevgs.train.config import preset
 
+        from asyncevgs.train.config import is_event_method
+
         cfg = preset(self.preset, self.method)
-        cfg = dataclasses.replace(cfg, seed=self.seed, threads=self.threads,
+        s2 = cfg.stage2
+        flags = {"no_pose_opt": self.no_pose_opt, "no_reg_r": self.no_reg_r, "no_struct": self.no_struct,
+                 "no_reg_e": self.no_reg_e}
+        used = [k for k, v in flags.items() if v]
+        if used and not self.method.startswith("ours"):
+            raise InputError(f"--{used[0].replace('_', '-')} is an ablation of ours, not of {self.method}")
+        if (self.contrast is not None or self.learn_contrast) and not is_event_method(self.method):
+            raise InputError(f"--contrast / --learn-contrast need an event method (lsenerf, ours), not {self.method}")
+        if self.contrast is not None and not self.contrast > 0:
+            raise InputError(f"--contrast must be positive, got {self.contrast}")
+        zero = {k: 0.0 for k, on in (("reg_r", self.no_reg_r), ("struct", self.no_struct), ("reg_e", self.no_reg_e)) if on}
+        s2 = dataclasses.replace(s2, weights=dataclasses.replace(s2.weights, **zero),
+                                 pose_opt=s2.pose_opt and not self.no_pose_opt, learn_contrast=self.learn_contrast,
+                                 contrast=self.contrast if self.contrast is not None else s2.contrast)
+        cfg = dataclasses.replace(cfg, seed=self.seed, threads=self.threads, stage2=s2,
                                   deblur=dataclasses.replace(cfg.deblur, motion=self.motion))
         if self.device is not None:
             cfg = dataclasses.replace(cfg, device=self.device)
@@ -69,7 +112,7 @@ class Train:
         if self.threads <= 0:
             raise InputError(f"--threads must be positive, got {self.threads}")
         s = train_run(self.scene, self.poses, self.out, self.config(), resume=self.resume, overwrite=self.overwrite,
-                      stop_at=self.max_steps, progress=not self.no_progress)
+                      stop_at=self.max_steps, progress=not self.no_progress, stage1=self.stage1)
         state = "done" if s["complete"] else f"stopped at step {s['steps']} of {s['max_steps']}"
         print(f"{self.method}: {state}, {s['num_gaussians']:,} Gaussians, {s['train_seconds']:.1f} s "
               f"({s['ms_per_step']:.1f} ms/step), skipped {s['skipped_steps']} steps; wrote {self.out}")

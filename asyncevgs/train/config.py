@@ -11,8 +11,22 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-Method = Literal["3dgs", "deblurgs"]
-METHODS: tuple[str, ...] = ("3dgs", "deblurgs")
+Method = Literal["3dgs", "deblurgs", "lsenerf", "ours", "ours-no-pose-opt", "ours-no-reg-r", "ours-no-struct",
+                 "ours-no-reg-e"]
+METHODS: tuple[str, ...] = ("3dgs", "deblurgs", "lsenerf", "ours", "ours-no-pose-opt", "ours-no-reg-r",
+                            "ours-no-struct", "ours-no-reg-e")
+# the ablations: which part of ``ours`` each one turns off
+ABLATIONS = {"ours-no-pose-opt": "pose_opt", "ours-no-reg-r": "reg_r", "ours-no-struct": "struct", "ours-no-reg-e": "reg_e"}
+
+
+def is_event_method(method: str) -> bool:
+    """Methods that train on event views (Stage 2's loop): lsenerf, ours and its ablations."""
+    return method == "lsenerf" or method.startswith("ours")
+
+
+def has_stage1(method: str) -> bool:
+    """Methods whose Stage 2 needs a frozen Stage 1 model (G_ref): ours and its ablations."""
+    return method.startswith("ours")
 
 
 @dataclass
@@ -64,10 +78,43 @@ class DeblurConfig:
 
 
 @dataclass
+class LossWeights:
+    """Stage 2's loss weights (paper Sec. 4); 0 removes a term (its gradient is exactly zero)."""
+
+    blur: float = 1.0  # L_blur on the RGB views (deblur MLP, N sub-frames)
+    struct: float = 0.2  # L_struct: W-weighted SSIM_cs of structure maps, render vs E2V frame
+    evs: float = 0.002  # L_evs: log-intensity change vs c x signed event counts, consecutive event views
+    reg_r: float = 0.2  # L_reg-r: own-pose render vs its sub-frames and the blurred input, Gaussian-blurred
+    reg_e: float = 1.0  # L_reg-e: event-view render vs the frozen Stage 1 model's (G_ref)
+
+
+@dataclass
+class Stage2Config:
+    """Event supervision and pose refinement (lsenerf, ours and its ablations)."""
+
+    weights: LossWeights = field(default_factory=LossWeights)
+    stage1_steps: int = 10_000  # ours: Stage 1's (deblurgs) schedule; its preset otherwise
+    contrast: float | None = None  # c of L_evs; None: the scene's event_camera.contrast_threshold, 0.2 if unknown
+    learn_contrast: bool = False  # optimise c (log-parametrised, Adam) instead of keeping it fixed
+    contrast_lr: float = 1e-3  # Adam lr of log c when learnt
+    pose_opt: bool = True  # refine every RGB and event view's pose (gsplat's 9-D delta)
+    pose_lr: float = 1e-5  # Adam lr of the pose deltas (gsplat simple_trainer)
+    pose_reg: float = 1e-6  # Adam weight decay of the pose deltas (gsplat's pose_opt_reg)
+    event_pairs_per_step: int = 1  # consecutive event-view pairs per step (2 event renders each, both get every term)
+    reg_blur_sigma: float = 2.0  # g of L_reg-r: Gaussian blur sigma in training pixels (the paper leaves it open)
+    struct_dilation: int = 0  # W: max-pool dilation kernel (0: none)
+    # L_reg-e: G_ref's render of an event view is cached and redrawn at the view's current (refined) pose once
+    # it is this many steps old (0: every time). G_ref is frozen, so only pose refinement can change it.
+    ref_refresh_every: int = 100
+
+
+@dataclass
 class TrainConfig:
     """Everything one training run uses; dumped as RUN/config.json."""
 
-    method: Method = "3dgs"  # 3dgs: L1 + D-SSIM on the blurred frames; deblurgs: + deblur MLP, L_blur
+    # 3dgs: L1 + D-SSIM on the blurred frames; deblurgs: + deblur MLP, L_blur; lsenerf: deblurgs + L_evs on the
+    # event views; ours: Stage 1 (deblurgs) then Stage 2 (all five losses, pose refinement); ours-no-*: ablations
+    method: Method = "3dgs"
     preset: str = "cpu"  # the preset this config was built from (informational)
     max_steps: int = 3000  # steps of the schedule; --max-steps stops earlier without rescaling it
     max_width: int = 0  # frames wider than this are downscaled by an integer factor (0: full resolution)
@@ -81,6 +128,7 @@ class TrainConfig:
     lr: LRConfig = field(default_factory=LRConfig)
     strategy: StrategyConfig = field(default_factory=StrategyConfig)
     deblur: DeblurConfig = field(default_factory=DeblurConfig)
+    stage2: Stage2Config = field(default_factory=Stage2Config)
     checkpoint_every: int = 500  # steps between kill-safe checkpoints (also on SIGINT / SIGTERM)
     log_every: int = 10  # steps between log lines (JSONL + TensorBoard)
     num_train_renders: int = 3  # training views rendered into RUN/renders/ at the end
@@ -92,23 +140,64 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
 
+def _cpu_strategy(steps: int) -> StrategyConfig:
+    # gsplat's schedule (refine 500-15000 every 100, reset every 3000 of 30k) shrunk to a short run
+    return StrategyConfig(refine_start_iter=max(steps // 15, 20), refine_stop_iter=steps * 11 // 15, refine_every=50,
+                          reset_every=int(steps * 0.4), cap_max=20_000)
+
+
+# the cpu preset of the event methods: Stage 2 steps (one RGB view and one event-view pair each) and, for
+# ours, Stage 1's (deblurgs) steps; sized for Stage 1 + Stage 2 <= 8 min on 2 cores at 320x180 (bench/quality.py)
+CPU_STAGE2 = {"steps": 900, "stage1_steps": 400}
+
+
 def _cpu(method: Method) -> TrainConfig:
-    # 320x180 (full resolution of the simulator's scenes), a cap of 20k Gaussians and 1500 steps for both
-    # methods (the same schedule, so that they differ only in the deblur MLP). On 2 cores (AVX-512) 3dgs
+    # 320x180 (full resolution of the simulator's scenes), a cap of 20k Gaussians and 1500 steps for 3dgs and
+    # deblurgs (the same schedule, so that they differ only in the deblur MLP). On 2 cores (AVX-512) 3dgs
     # takes about 2.5 min on room, deblurgs (5 renders a step) about 8.5: over the issue's 4 min goal,
-    # see bench/train.py. gsplat's schedule (refine 500-15000 every 100, reset every 3000 of 30k) shrunk
-    # to the shorter run; 3000 steps with a 30k cap scored 19.67 dB on room for 3dgs, 1500 / 20k 19.72.
-    return TrainConfig(
-        method=method, preset="cpu", max_steps=1500, max_width=320, sh_degree_interval=250,
-        strategy=StrategyConfig(refine_start_iter=100, refine_stop_iter=1100, refine_every=50, reset_every=600,
-                                cap_max=20_000),
-        checkpoint_every=250,
-    )
+    # see bench/train.py. 3000 steps with a 30k cap scored 19.67 dB on room for 3dgs, 1500 / 20k 19.72.
+    steps, s2 = 1500, Stage2Config()
+    if is_event_method(method):
+        steps = CPU_STAGE2["steps"]
+        s2 = dataclasses.replace(s2, stage1_steps=CPU_STAGE2["stage1_steps"])
+    return _with_method(TrainConfig(
+        method=method, preset="cpu", max_steps=steps, max_width=320, sh_degree_interval=max(steps // 6, 1),
+        strategy=_cpu_strategy(steps), checkpoint_every=250, stage2=s2,
+    ))
 
 
 def _paper(method: Method) -> TrainConfig:
-    return TrainConfig(method=method, preset="paper", max_steps=10_000, max_width=0, device="cuda",
-                       checkpoint_every=1000, log_every=50)
+    # Stage 1 10k iterations, Stage 2 30k (paper Sec. 4), gsplat's learning rates and densification
+    steps = 30_000 if is_event_method(method) else 10_000
+    return _with_method(TrainConfig(method=method, preset="paper", max_steps=steps, max_width=0, device="cuda",
+                                    checkpoint_every=1000, log_every=50, stage2=Stage2Config(stage1_steps=10_000)))
+
+
+def _with_method(cfg: TrainConfig) -> TrainConfig:
+    """What a method name turns off: lsenerf refines no poses (Deblurring-3DGS + L_evs); an ablation
+    zeroes its loss weight or turns pose refinement off."""
+    s2 = cfg.stage2
+    if cfg.method == "lsenerf":
+        s2 = dataclasses.replace(s2, pose_opt=False,
+                                 weights=dataclasses.replace(s2.weights, struct=0.0, reg_r=0.0, reg_e=0.0))
+    off = ABLATIONS.get(cfg.method)
+    if off == "pose_opt":
+        s2 = dataclasses.replace(s2, pose_opt=False)
+    elif off is not None:
+        s2 = dataclasses.replace(s2, weights=dataclasses.replace(s2.weights, **{off: 0.0}))
+    return dataclasses.replace(cfg, stage2=s2)
+
+
+def stage1_config(cfg: TrainConfig) -> TrainConfig:
+    """ours' Stage 1: its preset's deblurgs run, ``cfg.stage2.stage1_steps`` long (same seed, device,
+    resolution, threads and deblur MLP settings; on the cpu preset the densification schedule is
+    shrunk to the shorter run)."""
+    base = preset(cfg.preset, "deblurgs") if cfg.preset in PRESETS else TrainConfig(method="deblurgs")
+    n = cfg.stage2.stage1_steps
+    if cfg.preset == "cpu":
+        base = dataclasses.replace(base, strategy=_cpu_strategy(n), sh_degree_interval=max(n // 6, 1))
+    return dataclasses.replace(base, max_steps=n, seed=cfg.seed, device=cfg.device, threads=cfg.threads,
+                               max_width=cfg.max_width, deblur=cfg.deblur)
 
 
 PRESETS = {"cpu": _cpu, "paper": _paper}
@@ -126,5 +215,7 @@ def preset(name: str, method: Method) -> TrainConfig:
 def from_json(d: dict[str, Any]) -> TrainConfig:
     """Inverse of :meth:`TrainConfig.to_json`."""
     d = dict(d)
+    s2 = dict(d.pop("stage2", {}) or {})
+    weights = LossWeights(**s2.pop("weights", {}))
     return TrainConfig(lr=LRConfig(**d.pop("lr")), strategy=StrategyConfig(**d.pop("strategy")),
-                       deblur=DeblurConfig(**d.pop("deblur")), **d)
+                       deblur=DeblurConfig(**d.pop("deblur")), stage2=Stage2Config(weights=weights, **s2), **d)

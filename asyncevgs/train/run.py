@@ -34,7 +34,7 @@ from asyncevgs.errors import AsyncEvGSError, InputError
 from asyncevgs.fileio import atomic_path, write_image, write_json
 from asyncevgs.scene import read_json
 from asyncevgs.train import checkpoint as ckpt
-from asyncevgs.train.config import TrainConfig, from_json
+from asyncevgs.train.config import TrainConfig, from_json, has_stage1, is_event_method
 from asyncevgs.train.views import Views, load_views
 
 
@@ -44,16 +44,17 @@ class Interrupted(AsyncEvGSError):
     exit_code = 130
 
 
-def prepare_run_dir(run: Path, cfg: TrainConfig, resume: bool, overwrite: bool) -> bool:
-    """Create or check RUN; returns True when a checkpoint is to be resumed."""
+def prepare_run_dir(run: Path, cfg: TrainConfig, resume: bool, overwrite: bool, need_checkpoint: bool = True) -> bool:
+    """Create or check RUN; returns True when a checkpoint is to be resumed (``need_checkpoint=False``:
+    when RUN was started, for runs whose first stage writes no checkpoint.pt in RUN)."""
     if resume and overwrite:
         raise InputError("--resume and --overwrite exclude each other", run)
     if run.exists() and not run.is_dir():
         raise InputError("exists and is not a folder", run)
     non_empty = run.is_dir() and any(run.iterdir())
     if resume:
-        if not (run / "checkpoint.pt").is_file():
-            raise InputError("nothing to resume: no checkpoint.pt", run)
+        if not (run / ("checkpoint.pt" if need_checkpoint else "config.json")).is_file():
+            raise InputError(f"nothing to resume: no {'checkpoint.pt' if need_checkpoint else 'config.json'}", run)
         old = from_json(read_json(run / "config.json")).to_json()
         new = cfg.to_json()
         diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
@@ -113,17 +114,43 @@ def _trim_log(path: Path, step: int) -> None:
         tmp.write_text("".join(ln + "\n" for ln in lines))
 
 
+def make_trainer(scene_dir: Path, poses_dir: Path, cfg: TrainConfig, cache_dir: Path, g_ref: dict[str, Any] | None = None):
+    """The trainer of ``cfg.method`` over a poses folder: :class:`Trainer` for 3dgs / deblurgs,
+    :class:`EventTrainer` (event views, their counts from the scene's event file) otherwise."""
+    from asyncevgs.train.trainer import Trainer
+
+    views, xyz, rgb, frames = load_training_data(scene_dir, poses_dir, cfg)
+    if not is_event_method(cfg.method):
+        return Trainer(cfg, views, xyz, rgb), frames
+    from asyncevgs.events.size import scene_sensor_size
+    from asyncevgs.poses.folder import load_poses
+    from asyncevgs.scene import load_scene
+    from asyncevgs.train.event_views import attach_counts, load_event_views
+    from asyncevgs.train.stage2 import EventTrainer
+
+    poses = load_poses(poses_dir, scene_dir)
+    ev_frames = poses.event_frames()
+    events = load_event_views(ev_frames, [poses.image_path(f, scene_dir) for f in ev_frames], cfg.max_width)
+    scene = load_scene(scene_dir)
+    size = scene_sensor_size(scene)
+    assert scene.events is not None and size is not None
+    attach_counts(events, scene.events, size.width, size.height, cache_dir)
+    by_name = {f["name"]: f for f in ev_frames}
+    trainer = EventTrainer(cfg, views, xyz, rgb, events, g_ref, scene.contrast_threshold)
+    return trainer, frames + [by_name[n] for n in events.names]
+
+
 def train_run(scene_dir: str | Path, poses_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, *,
               resume: bool = False, overwrite: bool = False, stop_at: int | None = None,
-              progress: bool = True, tensorboard: bool = True, on_step=None) -> dict[str, Any]:
+              progress: bool = True, tensorboard: bool = True, on_step=None, stage1: str | Path | None = None,
+              cache_dir: str | Path | None = None) -> dict[str, Any]:
     """Train ``cfg.method`` and write RUN (layout above); returns summary.json's content.
 
     ``stop_at`` (``--max-steps``) ends the run after that many steps of the schedule, which is not
-    rescaled. ``on_step(trainer)`` is called after every step (tests use it to simulate kills)."""
-    from tqdm import tqdm
-
-    from asyncevgs.train.trainer import Trainer
-
+    rescaled (for ``ours``: of Stage 1 + Stage 2, split in their schedules' proportion).
+    ``stage1`` (ours): a run folder whose ``stage1.ckpt`` is reused as G_ref instead of training
+    Stage 1. ``cache_dir``: where event counts are cached (default RUN/cache). ``on_step(trainer)``
+    is called after every step (tests use it to simulate kills)."""
     run = Path(run_dir).resolve()
     scene_dir, poses_dir = Path(scene_dir).resolve(), Path(poses_dir).resolve()
     if run == scene_dir or run.is_relative_to(scene_dir):
@@ -131,11 +158,22 @@ def train_run(scene_dir: str | Path, poses_dir: str | Path, run_dir: str | Path,
     torch.set_num_threads(cfg.threads)
     if cfg.device == "cuda" and not torch.cuda.is_available():
         raise InputError("device 'cuda' asked for but no CUDA GPU is available (use --device cpu)")
-    views, xyz, rgb, frames = load_training_data(scene_dir, poses_dir, cfg)
-    resuming = prepare_run_dir(run, cfg, resume, overwrite)
+    if stage1 is not None and not has_stage1(cfg.method):
+        raise InputError(f"--stage1 is for ours and its ablations, not {cfg.method}")
+    load_training_data(scene_dir, poses_dir, cfg)  # every input checked before RUN is touched
+    g_ref, extra = None, {}
+    if has_stage1(cfg.method):
+        resuming = prepare_run_dir(run, cfg, resume, overwrite, need_checkpoint=False)
+        s1_stop, s2_stop = split_steps(cfg, stop_at)
+        g_ref, extra = _stage1(scene_dir, poses_dir, run, cfg, resuming, s1_stop, stage1, progress, tensorboard)
+        resuming = (run / "checkpoint.pt").is_file()
+        stop_at = s2_stop
+    else:
+        resuming = prepare_run_dir(run, cfg, resume, overwrite)
+    cache = Path(cache_dir) if cache_dir is not None else run / "cache"
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed % 2**32)
-    trainer = Trainer(cfg, views, xyz, rgb)
+    trainer, frames = make_trainer(scene_dir, poses_dir, cfg, cache, g_ref)
     prior_seconds = 0.0
     if resuming:
         state = ckpt.load(run / "checkpoint.pt")
@@ -143,6 +181,59 @@ def train_run(scene_dir: str | Path, poses_dir: str | Path, run_dir: str | Path,
         ckpt.set_rng_state(state["rng"])
         prior_seconds = float(state.get("train_seconds", 0.0))
     stop = cfg.max_steps if stop_at is None else min(int(stop_at), cfg.max_steps)
+    seconds = _loop(run, trainer, cfg, stop, resuming, prior_seconds, progress, tensorboard, on_step)
+    return finish_run(run, trainer, frames, seconds, stop, extra)
+
+
+def split_steps(cfg: TrainConfig, stop_at: int | None) -> tuple[int, int | None]:
+    """(Stage 1 steps, Stage 2 stop) of ``ours``: ``stop_at`` caps the total, each stage keeps its share."""
+    s1, s2 = cfg.stage2.stage1_steps, cfg.max_steps
+    if stop_at is None:
+        return s1, None
+    n1 = min(s1, int(round(int(stop_at) * s1 / (s1 + s2))))
+    return n1, max(int(stop_at) - n1, 0)
+
+
+def _stage1(scene_dir: Path, poses_dir: Path, run: Path, cfg: TrainConfig, resuming: bool, stop: int,
+            source: str | Path | None, progress: bool, tensorboard: bool) -> tuple[dict[str, Any], dict[str, Any]]:
+    """G_ref for ``ours``: RUN/stage1.ckpt, reused from ``source``'s, or trained in RUN/stage1/ (a deblurgs
+    run folder, resumed where it stopped)."""
+    from asyncevgs.train.config import stage1_config
+
+    dst = run / "stage1.ckpt"
+    info: dict[str, Any] = {}
+    if source is not None:
+        src = Path(source).resolve() / "stage1.ckpt"
+        if not src.is_file():
+            raise InputError("no stage1.ckpt to reuse (train deblurgs or ours there first)", src.parent)
+        if not dst.is_file():
+            payload = ckpt.load(src)
+            ckpt.save(dst, payload)
+        info = {"stage1_source": str(src)}
+    elif not dst.is_file():
+        cfg1 = stage1_config(cfg)
+        sub = run / "stage1"
+        s = train_run(scene_dir, poses_dir, sub, cfg1, resume=(sub / "checkpoint.pt").is_file(),
+                      overwrite=not (sub / "checkpoint.pt").is_file(), stop_at=stop, progress=progress,
+                      tensorboard=tensorboard)
+        shutil.copyfile(sub / "stage1.ckpt", dst.with_suffix(".tmp"))
+        dst.with_suffix(".tmp").replace(dst)
+        info = {"stage1_source": str(sub), "stage1_steps": s["steps"], "stage1_seconds": s["train_seconds"]}
+    else:
+        info = {"stage1_source": "RUN/stage1.ckpt (from an earlier try of this run)"}
+    p = ckpt.load(dst)
+    info.setdefault("stage1_steps", int(p.get("step", 0)))
+    sub_summary = run / "stage1" / "summary.json"
+    if source is None and sub_summary.is_file():
+        info["stage1_seconds"] = read_json(sub_summary).get("train_seconds")
+    return {"params": {k: v.detach() for k, v in p["params"].items()}, "sh_degree": int(p["sh_degree"])}, info
+
+
+def _loop(run: Path, trainer, cfg: TrainConfig, stop: int, resuming: bool, prior_seconds: float, progress: bool,
+          tensorboard: bool, on_step) -> float:
+    """Steps until ``stop``: log, checkpoint, signals; returns the run's training seconds."""
+    from tqdm import tqdm
+
     _trim_log(run / "log.jsonl", trainer.step)
     writer = None
     if tensorboard:
@@ -199,10 +290,23 @@ def train_run(scene_dir: str | Path, poses_dir: str | Path, run_dir: str | Path,
             signal.signal(sig, h)
     seconds = prior_seconds + time.perf_counter() - t_start
     save_checkpoint(seconds)
-    return finish_run(run, trainer, frames, seconds, stop)
+    return seconds
 
 
-def finish_run(run: Path, trainer, frames: list[dict], seconds: float, stop: int) -> dict[str, Any]:
+def trained_cameras(trainer, frames: list[dict]) -> list[dict]:
+    """cameras.json as trained: the input frames, with refined ``camera_from_world`` where poses were
+    refined (and ``refined: true``)."""
+    refine = getattr(trainer, "pose_opt", None) is not None
+    if not refine:
+        return frames
+    rgb, ev = trainer.refined_viewmats()
+    mats = torch.cat([rgb, ev]).double().cpu().numpy()
+    assert len(mats) == len(frames)
+    return [{**f, "camera_from_world": m.tolist(), "refined": True} for f, m in zip(frames, mats)]
+
+
+def finish_run(run: Path, trainer, frames: list[dict], seconds: float, stop: int,
+               extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write splats, PLY, cameras, training renders and summary.json."""
     cfg = trainer.cfg
     payload = splats_payload(trainer)
@@ -210,7 +314,7 @@ def finish_run(run: Path, trainer, frames: list[dict], seconds: float, stop: int
     if cfg.method == "deblurgs":
         ckpt.save(run / "stage1.ckpt", payload)
     export_ply(run / "point_cloud.ply", payload["params"])
-    write_json(run / "cameras.json", frames)
+    write_json(run / "cameras.json", trained_cameras(trainer, frames))
     v = trainer.views
     with torch.no_grad():
         for i in np.linspace(0, len(v) - 1, min(cfg.num_train_renders, len(v))).round().astype(int):
@@ -227,5 +331,17 @@ def finish_run(run: Path, trainer, frames: list[dict], seconds: float, stop: int
         "ms_per_step": round(1e3 * t["total"] / n, 2), "render_forward_ms_per_step": round(1e3 * t["render"] / n, 2),
         "backward_ms_per_step": round(1e3 * t["backward"] / n, 2), "scene_scale": trainer.scale,
     }
+    if hasattr(trainer, "events"):
+        summary.update(event_views=len(trainer.events), event_resolution=[trainer.events.width, trainer.events.height],
+                       loss_weights=trainer.weights, contrast=float(trainer.contrast.detach()),
+                       pose_opt=trainer.pose_opt is not None)
+        if trainer.pose_opt is not None:
+            d = trainer.pose_opt.embeds.weight.detach()
+            summary["pose_delta_max"] = {"translation": float(d[:, :3].norm(dim=1).max()),
+                                         "rotation6d": float(d[:, 3:].norm(dim=1).max())}
+    summary.update(extra or {})
+    if isinstance(summary.get("stage1_seconds"), (int, float)):  # ours, Stage 1 trained in RUN/stage1
+        summary["stage2_seconds"] = summary["train_seconds"]
+        summary["train_seconds"] = round(summary["train_seconds"] + summary["stage1_seconds"], 2)
     write_json(run / "summary.json", summary)
     return summary

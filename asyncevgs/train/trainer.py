@@ -1,9 +1,11 @@
 """The trainer every method shares: one step reads batch -> render -> losses dict -> step -> log.
 
-``Trainer`` holds the Gaussians, their optimisers, the densification strategy and (for
-``deblurgs``) the deblur MLP, over in-memory :class:`~asyncevgs.train.views.Views`; file handling,
-checkpoints on disk, logs and signals live in :mod:`asyncevgs.train.run`. A step whose loss or
-any gradient is NaN / Inf is skipped (no optimiser or strategy update) and counted.
+``Trainer`` holds the Gaussians, their optimisers, the densification strategy and (for every
+method but ``3dgs``) the deblur MLP, over in-memory :class:`~asyncevgs.train.views.Views`; file
+handling, checkpoints on disk, logs and signals live in :mod:`asyncevgs.train.run`. A step whose
+loss or any gradient is NaN / Inf is skipped (no optimiser or strategy update) and counted.
+:class:`~asyncevgs.train.stage2.EventTrainer` adds event views, Stage 2's losses and pose
+refinement through the hooks ``rgb_viewmat``, ``losses``, ``extra_params`` / ``extra_optimizers``.
 """
 
 from __future__ import annotations
@@ -64,7 +66,7 @@ class Trainer:
         self.strategy_state = self.strategy.initialize_state(scene_scale=self.scale)
         self.mlp: DeblurMLP | None = None
         self.mlp_opt: torch.optim.Optimizer | None = None
-        if cfg.method == "deblurgs":
+        if cfg.method != "3dgs":
             torch.manual_seed(cfg.seed)
             self.mlp = DeblurMLP(cfg.deblur).to(self.device)
             self.mlp_opt = torch.optim.Adam(self.mlp.parameters(), lr=cfg.lr.mlp)
@@ -83,9 +85,14 @@ class Trainer:
         self.timing["render"] += time.perf_counter() - t0
         return img, info
 
+    def rgb_viewmat(self, idx: int) -> Tensor:
+        """camera_from_world [4,4] of RGB view ``idx`` as trained (refined where a method refines poses)."""
+        return self.views.viewmats[idx]
+
     def sub_frame_renders(self, idx: int, sh_degree: int) -> tuple[list[Tensor], list[dict[str, Any]]]:
         """The deblur MLP's N sub-frame renders of training view ``idx``."""
         assert self.mlp is not None
+        viewmat = self.rgb_viewmat(idx)
         v = self.views
         centre_cam = v.camera_centres()[idx].to(self.device)
         act = G.activated(self.params, sh_degree)
@@ -94,25 +101,35 @@ class Trainer:
         renders, infos = [], []
         for means, scales, quats in subs:
             g = {**act, "means": means, "scales": scales, "quats": quats}
-            img, info = self.render(v.viewmats[idx], v.Ks[idx], v.width, v.height, sh_degree, g)
+            img, info = self.render(viewmat, v.Ks[idx], v.width, v.height, sh_degree, g)
             renders.append(img)
             infos.append(info)
         return renders, infos
 
     # ---- one step ----------------------------------------------------------------------------
-    def losses(self, idx: int, sh_degree: int) -> tuple[dict[str, Tensor], list[dict[str, Any]]]:
-        """The losses dict of training view ``idx`` and the render infos for the strategy."""
+    def losses(self, idx: int, sh_degree: int) -> tuple[Tensor, dict[str, Tensor], list[dict[str, Any]]]:
+        """(total loss, the losses dict (unweighted, for the log), render infos for the strategy) of
+        training view ``idx``."""
         target = self.views.images[idx : idx + 1].to(self.device)
         a = self.cfg.ssim_lambda
         if self.mlp is None:
-            img, info = self.render(self.views.viewmats[idx], self.views.Ks[idx], self.views.width, self.views.height, sh_degree)
-            return {"photometric": photometric_loss(img, target, a)}, [info]
+            img, info = self.render(self.rgb_viewmat(idx), self.views.Ks[idx], self.views.width, self.views.height, sh_degree)
+            loss = photometric_loss(img, target, a)
+            return loss, {"photometric": loss}, [info]
         renders, infos = self.sub_frame_renders(idx, sh_degree)
-        return {"blur": blur_loss(renders, target, a)}, infos
+        loss = blur_loss(renders, target, a)
+        return loss, {"blur": loss}, infos
+
+    def extra_params(self) -> list[Tensor]:
+        """Parameters besides the Gaussians' (deblur MLP; subclasses add poses, contrast)."""
+        return list(self.mlp.parameters()) if self.mlp is not None else []
+
+    def extra_optimizers(self) -> list[torch.optim.Optimizer]:
+        """Optimisers of :meth:`extra_params` (stepped and zeroed with the Gaussians')."""
+        return [self.mlp_opt] if self.mlp_opt is not None else []
 
     def _all_params(self) -> list[Tensor]:
-        ps = list(self.params.values())
-        return ps + (list(self.mlp.parameters()) if self.mlp is not None else [])
+        return list(self.params.values()) + self.extra_params()
 
     def train_step(self) -> dict[str, float]:
         """One optimisation step at ``self.step``; returns the losses (floats) and ``skipped``."""
@@ -122,10 +139,9 @@ class Trainer:
         deg = G.sh_degree_at(cfg, step)
         for pg in self.optimizers["means"].param_groups:
             pg["lr"] = G.means_lr(cfg, self.scale, step)
-        losses, infos = self.losses(idx, deg)
+        loss, losses, infos = self.losses(idx, deg)
         for info in infos:
             self.strategy.step_pre_backward(self.params, self.optimizers, self.strategy_state, step, info)
-        loss = sum(losses.values())
         tb = time.perf_counter()
         loss.backward()
         self.timing["backward"] += time.perf_counter() - tb
@@ -133,18 +149,14 @@ class Trainer:
         sums = [p.grad.sum() for p in self._all_params() if p.grad is not None]
         ok = bool(torch.isfinite(loss)) and bool(torch.isfinite(torch.stack(sums)).all() if sums else True)
         if ok:
-            for opt in self.optimizers.values():
+            for opt in [*self.optimizers.values(), *self.extra_optimizers()]:
                 opt.step()
-            if self.mlp_opt is not None:
-                self.mlp_opt.step()
             info = infos[0] if len(infos) == 1 else merge_sub_infos(infos)
             self.strategy.step_post_backward(self.params, self.optimizers, self.strategy_state, step, info, packed=False)
         else:
             self.skipped += 1
-        for opt in self.optimizers.values():
+        for opt in [*self.optimizers.values(), *self.extra_optimizers()]:
             opt.zero_grad(set_to_none=True)
-        if self.mlp_opt is not None:
-            self.mlp_opt.zero_grad(set_to_none=True)
         self.step += 1
         self.timing["total"] += time.perf_counter() - t0
         self.timing["steps"] += 1
