@@ -124,9 +124,9 @@ class EventReader(abc.ABC):
 
     # --- shared -------------------------------------------------------------------------------
     def _settle_size(self, stated: tuple[int, int] | None, default: tuple[int, int] | None = None) -> None:
-        """Apply the size rule (``asyncevgs.events.size``) to the header's size ``stated``, the size
+        """Apply the size rule (``asyncevgs.events.size``, its part in ``size_rule``) to the header's size ``stated``, the size
         given to the constructor and the format's ``default``. Raises InputError on a conflict."""
-        from asyncevgs.events.size import settle_size
+        from asyncevgs.events.size_rule import settle_size
 
         given = None if self.width is None and self.height is None else (self.width, self.height)
         s = settle_size(self.path, stated, given, None, default, required=False, warn=False, fmt=self.format)
