@@ -7,7 +7,7 @@ what ``e2v run --method learned`` does: the noise gate picks the general or the 
 stream; the clean one runs as a mirror ensemble with the 0.5 Hz filter fused in (``fusion.py``; the
 per-stream rows keep the general network's and the unblended clean scores too).
 
-1. Held-out generator sequences (``asyncevgs.e2v.data``, held-out pictures / texture seeds, not seen in
+1. Held-out generator sequences (``asyncevgs.e2v.training.data``, held-out pictures / texture seeds, not seen in
    training), clean and realistic (v2e noisy) presets.
 2. Scenes of the 3D simulator (``asyncevgs simulate``, GT event-camera frames at 100 Hz), clean and
    realistic: the ``tiny`` preset (0.4 s sweeps, seeds 500..) and the held-out set ``scenes3d``: the
@@ -48,7 +48,7 @@ from asyncevgs.e2v.checkpoint import SHIPPED_CLEAN_WEIGHTS, SHIPPED_WEIGHTS, loa
 from asyncevgs.e2v.ensemble import FlipEnsemble  # noqa: E402
 from asyncevgs.e2v.fusion import FusionConfig, fuse  # noqa: E402
 from asyncevgs.e2v.gate import GateConfig, gate_events  # noqa: E402
-from asyncevgs.e2v.data import SequenceConfig, make_sequence  # noqa: E402
+from asyncevgs.e2v.training.data import SequenceConfig, make_sequence  # noqa: E402
 from asyncevgs.e2v.evaluate import reconstruct_hpf, reconstruct_learned, score  # noqa: E402
 from asyncevgs.e2v.hpf import HighPassFilter  # noqa: E402
 from asyncevgs.e2v.metrics import affine_fit, ssim, to_display  # noqa: E402
@@ -210,7 +210,7 @@ def synth_streams(noise: str, n: int, seed: int) -> list[dict]:
 
 def _load_scene(root: Path) -> dict:
     """A simulated scene folder -> stream dict (GT event-camera frames, events, threshold)."""
-    from asyncevgs.e2v.data3d import load_scene_stream
+    from asyncevgs.e2v.training.data3d import load_scene_stream
 
     s = load_scene_stream(root)
     return {"events": s.events, "width": s.width, "height": s.height, "times": s.times_us, "gt": s.gt, "C": s.threshold,

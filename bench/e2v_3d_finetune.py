@@ -4,7 +4,7 @@ some presets and score it on the *other* presets (held out by preset, not only b
     .venv/bin/python bench/e2v_3d_finetune.py [--init PATH] [--steps 200] [--train-presets room,desk] [--skip off|trunk|voxel]
 
 (Round 3b's experiment. The shipped recipe trains on the random ``clutter`` preset instead, inside the
-package: ``asyncevgs e2v train --preset firenet-3d-cpu``, ``asyncevgs/e2v/data3d.py``.)
+package: ``asyncevgs e2v train --preset firenet-3d-cpu``, ``asyncevgs/e2v/training/data3d.py``.)
 
 1. Simulates training scenes (``asyncevgs.synth.simulate``: presets ``train_presets`` x seeds 8000.. x
    clean / realistic, 96x54, 1 s, GT event-camera frames at ``gt_hz``), cached under
@@ -38,8 +38,8 @@ sys.path.insert(0, str(REPO / "bench"))
 import e2v as B  # noqa: E402
 
 from asyncevgs.e2v.checkpoint import SHIPPED_WEIGHTS, load_checkpoint, save_checkpoint  # noqa: E402
-from asyncevgs.e2v.presets import _TRUNK, LossConfig  # noqa: E402
-from asyncevgs.e2v.train import cosine_lr, optimise  # noqa: E402
+from asyncevgs.e2v.training.presets import _TRUNK, LossConfig  # noqa: E402
+from asyncevgs.e2v.training.loop import cosine_lr, optimise  # noqa: E402
 
 
 @dataclass
@@ -63,7 +63,7 @@ class Args:
 
 
 def simulate_training_scenes(a: Args) -> list[Path]:
-    from asyncevgs.e2v.data3d import SceneSetConfig, simulate_scene
+    from asyncevgs.e2v.training.data3d import SceneSetConfig, simulate_scene
     from asyncevgs.synth.simulate import SimConfig
 
     base = SimConfig()  # the simulator's default threshold and texture size, as in round 3b
@@ -84,7 +84,7 @@ def simulate_training_scenes(a: Args) -> list[Path]:
 
 def scene_sequences(root: Path, model: torch.nn.Module, seq_windows: int) -> tuple[np.ndarray, np.ndarray]:
     """Windows between GT frames -> (inputs float16 [S, T, C, H, W], GT linear float32 [S, T, H, W])."""
-    from asyncevgs.e2v.data3d import load_scene_stream, stream_sequences
+    from asyncevgs.e2v.training.data3d import load_scene_stream, stream_sequences
 
     return stream_sequences(load_scene_stream(root), model.num_bins, tuple(model.cfg.hpf_inputs), seq_windows)
 

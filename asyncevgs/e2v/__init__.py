@@ -6,9 +6,9 @@ state-dict compatible with the released checkpoints), ``checkpoint`` (weights_on
 shipped weights in ``weights/``), ``hpf`` (Scheerlinck 2018 high-pass filter), ``preprocess``
 (bilateral denoising + brightness balancing), ``gate`` (noise gate: general or clean network),
 ``ensemble`` (mirror ensemble), ``fusion`` (slow-filter fusion of the clean network's frames), ``run``
-(the stage), ``data`` / ``data3d`` / ``train`` / ``soup`` (our own training on simulated events; ``soup``:
-recipes that average runs), ``metrics`` /
-``evaluate`` (E2V scores against GT frames), ``cli``.
+(the stage), ``metrics`` / ``evaluate`` (E2V scores against GT frames), ``cli``. Training our own
+networks on simulated events is the subpackage ``training`` (it drives the simulator; inference
+imports none of it).
 
 >>> from asyncevgs.e2v.run import run_e2v, E2VRunConfig
 >>> run_e2v("scene/", "out/frames", E2VRunConfig(method="learned"))

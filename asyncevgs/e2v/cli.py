@@ -72,15 +72,15 @@ class Train:
     scene_cache: Path | None = None  # presets on 3D-simulator scenes: keep the simulated scenes here and reuse them (one folder per scene and simulation setting)
 
     def run(self) -> int:
-        from asyncevgs.e2v.soup import SOUPS, soup_stages, train_soup
-        from asyncevgs.e2v.presets import PRESETS
-        from asyncevgs.e2v.train import parse_stage_checkpoints, stages, train
+        from asyncevgs.e2v.training.presets import PRESETS
+        from asyncevgs.e2v.training.soup import SOUPS
+        from asyncevgs.e2v.training.train import parse_stage_checkpoints, soup_stages, stages, train, train_soup
 
         chain = soup_stages(SOUPS[self.preset]) if self.preset in SOUPS else stages(self.preset)
         given = parse_stage_checkpoints(self.stage_checkpoint, chain)
         if self.preset in SOUPS:
             if self.iterations is not None or self.stop_after is not None:
-                raise InputError(f"--iterations and --stop-after do not apply to {self.preset}, a soup of fixed runs (asyncevgs/e2v/soup.py)")
+                raise InputError(f"--iterations and --stop-after do not apply to {self.preset}, a soup of fixed runs (asyncevgs/e2v/training/soup.py)")
             log = train_soup(SOUPS[self.preset], self.out, self.seed, self.threads, init_checkpoint=self.init_checkpoint, scene_cache=self.scene_cache,
                              stage_checkpoints=given, device=self.device)  # fmt: skip
             print(f"trained a soup of {len(log['members'])} runs in {log['train_seconds']:.0f} s; held-out SSIM {log['val'][-1]['ssim']:.4f}; wrote {self.out / 'model.pt'}")

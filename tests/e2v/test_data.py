@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from asyncevgs.e2v.data import HELDOUT_IMAGES, TRAIN_IMAGES, SequenceConfig, make_dataset, make_sequence
+from asyncevgs.e2v.training.data import HELDOUT_IMAGES, TRAIN_IMAGES, SequenceConfig, make_dataset, make_sequence
 from asyncevgs.errors import InputError
 
 

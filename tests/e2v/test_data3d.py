@@ -1,4 +1,4 @@
-"""E2V training sequences from 3D-simulator scenes (``asyncevgs.e2v.data3d``) and training on them."""
+"""E2V training sequences from 3D-simulator scenes (``asyncevgs.e2v.training.data3d``) and training on them."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from asyncevgs.e2v import data3d
-from asyncevgs.e2v.data3d import SceneSetConfig, load_scene_stream, make_scene_dataset, scene_noise, scene_threshold, stream_sequences
+from asyncevgs.e2v.training import data3d
+from asyncevgs.e2v.training.data3d import SceneSetConfig, load_scene_stream, make_scene_dataset, scene_noise, scene_threshold, stream_sequences
 from asyncevgs.e2v.voxel import events_to_voxel
 from asyncevgs.errors import InputError
 
@@ -93,8 +93,8 @@ def test_not_a_scene_folder(tmp_path):
 
 
 def test_train_on_3d_scenes(tmp_path):
-    from asyncevgs.e2v.presets import PRESETS
-    from asyncevgs.e2v.train import train
+    from asyncevgs.e2v.training.presets import PRESETS
+    from asyncevgs.e2v.training.train import train
 
     log = train(PRESETS["smoke-3d"], tmp_path / "a", progress=False, scene_cache=tmp_path / "cache")
     assert np.isfinite(log["val"][-1]["ssim"]) and (tmp_path / "a" / "model.pt").exists()
@@ -106,8 +106,8 @@ def test_train_on_3d_scenes(tmp_path):
 def test_3d_training_needs_scene_counts(tmp_path):
     import dataclasses
 
-    from asyncevgs.e2v.presets import PRESETS
-    from asyncevgs.e2v.train import train
+    from asyncevgs.e2v.training.presets import PRESETS
+    from asyncevgs.e2v.training.train import train
 
     with pytest.raises(InputError, match="train_scenes and val_scenes"):
         train(dataclasses.replace(PRESETS["smoke-3d"], val_scenes=0), tmp_path, progress=False)

@@ -7,9 +7,9 @@ import typing
 
 import pytest
 
-from asyncevgs.e2v.presets import PRESETS
-from asyncevgs.e2v.soup import SOUPS
-from asyncevgs.e2v.train import stages
+from asyncevgs.e2v.training.presets import PRESETS
+from asyncevgs.e2v.training.soup import SOUPS
+from asyncevgs.e2v.training.train import stages
 
 
 def test_cli_offers_every_preset() -> None:

@@ -9,8 +9,9 @@ import pytest
 import torch
 
 from asyncevgs.e2v.checkpoint import average_checkpoints, load_checkpoint
-from asyncevgs.e2v.soup import SOUPS, SoupRecipe, train_soup
-from asyncevgs.e2v.presets import PRESETS
+from asyncevgs.e2v.training.soup import SOUPS, SoupRecipe
+from asyncevgs.e2v.training.train import train_soup
+from asyncevgs.e2v.training.presets import PRESETS
 from asyncevgs.errors import InputError
 
 
@@ -48,7 +49,7 @@ def test_soup_from_an_init_checkpoint_equals_the_whole_recipe(tmp_path: Path) ->
 
 
 def test_soup_takes_its_start_from_the_stage_checkpoints(tmp_path: Path) -> None:
-    from asyncevgs.e2v.soup import soup_stages
+    from asyncevgs.e2v.training.train import soup_stages
 
     whole = train_soup(SOUPS["smoke-soup"], tmp_path / "whole", progress=False)
     log = train_soup(SOUPS["smoke-soup"], tmp_path / "part", progress=False, stage_checkpoints={"smoke-hpf": tmp_path / "whole" / "init" / "model.pt"})
@@ -100,7 +101,7 @@ def test_cli_refuses_schedule_overrides_for_a_soup(tmp_path: Path, capsys: pytes
 def test_a_preset_may_start_from_a_soup(tmp_path: Path) -> None:
     import dataclasses
 
-    from asyncevgs.e2v.train import stages, train
+    from asyncevgs.e2v.training.train import stages, train
 
     after = dataclasses.replace(PRESETS["smoke-hpf"], init="smoke-soup", lr=1e-3)
     PRESETS["_after_soup"] = after

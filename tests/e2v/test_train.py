@@ -10,8 +10,9 @@ import pytest
 import torch
 
 from asyncevgs.e2v.checkpoint import load_checkpoint
-from asyncevgs.e2v.presets import PRESETS
-from asyncevgs.e2v.train import sequence_loss, train
+from asyncevgs.e2v.training.presets import PRESETS
+from asyncevgs.e2v.training.loop import sequence_loss
+from asyncevgs.e2v.training.train import train
 
 
 def test_smoke_training_reproducible(tmp_path: Path) -> None:
@@ -53,9 +54,9 @@ def test_training_on_cuda_follows_the_cpu_run(tmp_path: Path) -> None:
 
 
 def test_loss_decreases_on_one_batch() -> None:
-    from asyncevgs.e2v.data import SequenceConfig, make_dataset
-    from asyncevgs.e2v.presets import LossConfig, TrainConfig
-    from asyncevgs.e2v.train import build
+    from asyncevgs.e2v.training.data import SequenceConfig, make_dataset
+    from asyncevgs.e2v.training.presets import LossConfig, TrainConfig
+    from asyncevgs.e2v.training.loop import build
 
     cfg = TrainConfig(data=SequenceConfig(width=24, height=24, num_windows=4))
     vox, gt = make_dataset(range(2), cfg.data, progress=False)
@@ -98,7 +99,7 @@ def test_init_stage_and_init_checkpoint_agree(tmp_path: Path) -> None:
 
 
 def test_stage_checkpoint_ends_the_chain_where_it_is_given(tmp_path: Path) -> None:
-    from asyncevgs.e2v.train import stages
+    from asyncevgs.e2v.training.train import stages
 
     first = dataclasses.replace(PRESETS["smoke"], iterations=2, val_every=2)
     PRESETS["_first"] = first
@@ -124,7 +125,7 @@ def test_stage_checkpoint_ends_the_chain_where_it_is_given(tmp_path: Path) -> No
 def test_stage_chains_and_their_parsing(tmp_path: Path) -> None:
     import pytest
 
-    from asyncevgs.e2v.train import parse_stage_checkpoints, stages
+    from asyncevgs.e2v.training.train import parse_stage_checkpoints, stages
     from asyncevgs.errors import InputError
 
     assert stages("firenet-3d-clean-b-cpu") == ["firenet-3d-clean-a-cpu", "firenet-3d-cpu", "firenet-hpf-cpu"]
@@ -140,8 +141,8 @@ def test_stage_chains_and_their_parsing(tmp_path: Path) -> None:
 def test_init_modules_take_the_trunk_only() -> None:
     import pytest
 
-    from asyncevgs.e2v.presets import _TRUNK
-    from asyncevgs.e2v.train import _load_init, build
+    from asyncevgs.e2v.training.presets import _TRUNK
+    from asyncevgs.e2v.training.loop import _load_init, build
     from asyncevgs.errors import InputError
 
     torch.manual_seed(0)
@@ -163,9 +164,9 @@ def test_smoke_skip_preset_chains_its_first_stage(tmp_path: Path) -> None:
 
 
 def test_chunk_loss_pieces_add_up_to_the_whole_sequence() -> None:
-    from asyncevgs.e2v.data import SequenceConfig, make_dataset
-    from asyncevgs.e2v.presets import LossConfig, TrainConfig
-    from asyncevgs.e2v.train import build, chunk_loss
+    from asyncevgs.e2v.training.data import SequenceConfig, make_dataset
+    from asyncevgs.e2v.training.presets import LossConfig, TrainConfig
+    from asyncevgs.e2v.training.loop import build, chunk_loss
 
     cfg = TrainConfig(hpf_skip=True, data=SequenceConfig(width=20, height=20, num_windows=6, hpf_inputs=(1.0, 10.0)))
     vox, gt = make_dataset(range(2), cfg.data, progress=False)
@@ -194,7 +195,7 @@ def test_chunk_of_the_whole_length_is_plain_training(tmp_path: Path) -> None:
 
 
 def test_e2vid_with_hpf_inputs_trains(tmp_path: Path) -> None:
-    from asyncevgs.e2v.data import SequenceConfig
+    from asyncevgs.e2v.training.data import SequenceConfig
     from asyncevgs.e2v.models import E2VIDRecurrent
 
     cfg = dataclasses.replace(PRESETS["smoke"], arch="E2VIDRecurrent", base_channels=4, norm=None, data=SequenceConfig(width=32, height=32, num_windows=5, hpf_inputs=(1.0,)))
@@ -208,8 +209,8 @@ def test_e2vid_with_hpf_inputs_trains(tmp_path: Path) -> None:
 def test_mix_scenes_add_a_second_scene_family_to_the_pool(tmp_path: Path) -> None:
     import pytest
 
-    from asyncevgs.e2v.data3d import SceneSetConfig
-    from asyncevgs.e2v.train import stages
+    from asyncevgs.e2v.training.data3d import SceneSetConfig
+    from asyncevgs.e2v.training.train import stages
     from asyncevgs.errors import InputError
 
     base = dataclasses.replace(PRESETS["smoke-3d"], train_scenes=1, iterations=1, val_every=1)

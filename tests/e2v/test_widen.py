@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from asyncevgs.e2v.models import FireNet, FireNetConfig, E2VIDConfig, E2VIDRecurrent
-from asyncevgs.e2v.presets import PRESETS
-from asyncevgs.e2v.train import train
-from asyncevgs.e2v.widen import channel_map, widen_firenet
+from asyncevgs.e2v.training.presets import PRESETS
+from asyncevgs.e2v.training.train import train
+from asyncevgs.e2v.training.widen import channel_map, widen_firenet
 from asyncevgs.errors import InputError
 
 

@@ -19,8 +19,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from asyncevgs.e2v.data import NoisePreset, map_seeds
 from asyncevgs.e2v.inputs import ModelInput
+from asyncevgs.e2v.training.data import NoisePreset, map_seeds
 from asyncevgs.errors import InputError
 from asyncevgs.events.base import Events
 

@@ -1,11 +1,13 @@
-"""Training an E2V network on simulated sequences (``asyncevgs e2v train``).
+"""One training run of an E2V network on simulated sequences, from given start weights (:func:`fit`).
 
-The recipes are the presets of ``presets.py``. The first (``firenet-hpf-cpu``): a pool of simulated
-64x64 sequences of 16 count-windows each (``data.py``: still pictures and procedural textures, random
-smooth affine motion, C ~ N(0.18, 0.03), half clean / half v2e-noisy), random flips and 90-degree
-turns, FireNet (38k parameters, sigmoid output), Adam with cosine decay, back-propagation through the
-whole sequence; later ones fine-tune on 3D-simulator scenes (``data3d.py``) in chunks of windows.
-Loss per window after a burn-in of ``burn_in`` windows, against the GT in display space (gamma 1/2.2):
+The recipes are the presets of ``presets.py``; ``train.py`` trains a recipe end to end (its chain of
+init stages, soups) and calls :func:`fit` for each run. The first preset (``firenet-hpf-cpu``): a pool
+of simulated 64x64 sequences of 16 count-windows each (``data.py``: still pictures and procedural
+textures, random smooth affine motion, C ~ N(0.18, 0.03), half clean / half v2e-noisy), random flips
+and 90-degree turns, FireNet (38k parameters, sigmoid output), Adam with cosine decay,
+back-propagation through the whole sequence; later ones fine-tune on 3D-simulator scenes
+(``data3d.py``) in chunks of windows. Loss per window after a burn-in of ``burn_in`` windows, against
+the GT in display space (gamma 1/2.2):
 
     L = L1(fit(out), gt) + w_ssim (1 - SSIM(fit(out), gt)) + w_abs L1(out, gt)
         + w_temp L1(out_k - out_{k-1}, gt_k - gt_{k-1})
@@ -20,25 +22,23 @@ import json
 import math
 import sys
 import time
-from dataclasses import asdict, replace
-from pathlib import Path
 from collections.abc import Callable, Iterator
+from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from asyncevgs.e2v.checkpoint import save_checkpoint
-from asyncevgs.e2v.data import make_dataset
-from asyncevgs.e2v.data3d import make_scene_dataset
+from asyncevgs.e2v.checkpoint import load_checkpoint, save_checkpoint
 from asyncevgs.e2v.metrics import affine_fit, frame_scores, ssim, to_display
 from asyncevgs.e2v.models import E2VIDConfig, E2VIDRecurrent, FireNet, FireNetConfig, num_parameters
-from asyncevgs.e2v.presets import PRESETS, VAL_SCENE_SEED, LossConfig, TrainConfig
-from asyncevgs.e2v.widen import widen_to
+from asyncevgs.e2v.training.data import make_dataset
+from asyncevgs.e2v.training.data3d import make_scene_dataset
+from asyncevgs.e2v.training.presets import VAL_SCENE_SEED, LossConfig, TrainConfig
+from asyncevgs.e2v.training.widen import widen_to
 from asyncevgs.errors import InputError
 from asyncevgs.fileio import write_json
-
-
 
 
 def build(cfg: TrainConfig) -> FireNet | E2VIDRecurrent:
@@ -189,41 +189,6 @@ def validation_set(cfg: TrainConfig, progress: bool = True, scene_cache: str | P
     return make_scene_dataset(seeds, cfg.scenes, cfg.data.num_bins, cfg.data.hpf_inputs, progress, cfg.threads, scene_cache)
 
 
-def stages(name: str) -> list[str]:
-    """The presets a preset's training runs before its own, nearest first (its ``init``, that one's ...).
-    An ``init`` may name a soup (``soup.SOUPS``): the soup, then the stages it trains before its members."""
-    from asyncevgs.e2v.soup import SOUPS, soup_stages
-
-    out: list[str] = []
-    cur = PRESETS[name].init if name in PRESETS else None
-    while cur is not None:
-        if cur in out or (cur not in PRESETS and cur not in SOUPS):
-            raise InputError(f"preset {name!r}: its chain of init stages names {cur!r}, unknown or repeated")
-        out.append(cur)
-        if cur in SOUPS:
-            rest = soup_stages(SOUPS[cur])
-            if set(rest) & set(out):
-                raise InputError(f"preset {name!r}: its chain of init stages repeats {sorted(set(rest) & set(out))}")
-            return out + rest
-        cur = PRESETS[cur].init
-    return out
-
-
-def parse_stage_checkpoints(items: tuple[str, ...] | list[str], chain: list[str]) -> dict[str, Path]:
-    """``NAME=PATH`` strings -> {stage: checkpoint}; every NAME must be one of ``chain`` (the stages run)."""
-    out: dict[str, Path] = {}
-    for item in items:
-        name, sep, path = item.partition("=")
-        if not sep or not name or not path:
-            raise InputError(f"stage checkpoint {item!r}: expected NAME=PATH")
-        if name not in chain:
-            raise InputError(f"stage checkpoint {item!r}: {name!r} is not a stage of this recipe (its stages: {', '.join(chain) or 'none'})")
-        if not Path(path).is_file():
-            raise InputError("stage checkpoint file not found", path)
-        out[name] = Path(path)
-    return out
-
-
 def training_device(name: str) -> torch.device:
     """``TrainConfig.device`` as a torch device, with a clear error where it is not there."""
     if name == "cpu":
@@ -236,17 +201,8 @@ def training_device(name: str) -> torch.device:
         raise InputError(f"unknown training device {name!r} (cpu | cuda)")
 
 
-def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_after: int | None = None, init_checkpoint: str | Path | None = None,
-          scene_cache: str | Path | None = None, stage_checkpoints: dict[str, Path] | None = None) -> dict:  # fmt: skip
-    """Simulate the data, train, write ``model.pt`` and ``train_log.json`` into ``out_dir``; return the log.
-
-    ``stop_after`` ends the run after that many steps of the ``cfg.iterations``-step schedule (same
-    weights as the full run's at that step: the learning-rate schedule is unchanged). A config with
-    ``init`` first trains that preset (same seed and threads) into ``out_dir/init`` and starts from its
-    weights; ``init_checkpoint`` skips that stage and starts from a file holding its result instead.
-    ``stage_checkpoints`` ({preset: file}) does so for any stage of the chain: the nearest one found
-    there ends it. ``scene_cache`` keeps the simulated 3D scenes of a ``scenes`` config there and reuses
-    them (one folder per scene config)."""
+def check_config(cfg: TrainConfig, stop_after: int | None = None, scene_cache: str | Path | None = None) -> torch.device:
+    """A run's config, checked before any work (simulation, an init stage): InputError on a bad one; returns its device."""
     if cfg.loss.w_correction > 0 and not cfg.hpf_skip:
         raise InputError("loss.w_correction penalises the hpf_skip correction: set hpf_skip or w_correction = 0")
     if cfg.chunk < 0:
@@ -260,13 +216,22 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
         raise InputError(f"3D-scene training needs train_scenes and val_scenes > 0 and a seed in 0..8, got {cfg.train_scenes}, {cfg.val_scenes}, {cfg.seed}")
     if stop_after is not None and not 0 < stop_after <= cfg.iterations:
         raise InputError(f"stop_after must be in 1..{cfg.iterations}, got {stop_after}")
-    device = training_device(cfg.device)
-    init_info: dict | None = None
-    if cfg.init is not None or init_checkpoint is not None:
-        from asyncevgs.e2v.checkpoint import load_checkpoint
+    return training_device(cfg.device)
 
-        init_checkpoint, init_info = init_stage(cfg.init, out_dir, cfg.seed, cfg.threads, progress, scene_cache, init_checkpoint, stage_checkpoints,
-                                                device=cfg.device)  # fmt: skip
+
+def fit(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_after: int | None = None, init: tuple[Path, dict] | None = None,
+        scene_cache: str | Path | None = None) -> dict:  # fmt: skip
+    """Simulate the data, train, write ``model.pt`` and ``train_log.json`` into ``out_dir``; return the log.
+
+    ``stop_after`` ends the run after that many steps of the ``cfg.iterations``-step schedule (same
+    weights as the full run's at that step: the learning-rate schedule is unchanged). ``init``: the
+    start weights' file and its log entry (``train.init_stage``), widened where the model is wider
+    (``widen.py``) and loaded into ``cfg.init_modules`` (all when empty); None: fresh weights (``cfg.init``
+    is not followed here: ``train.train`` trains it first). ``scene_cache`` keeps the simulated 3D scenes
+    of a ``scenes`` config there and reuses them (one folder per scene config)."""
+    device = check_config(cfg, stop_after, scene_cache)
+    init_checkpoint, init_info = init if init is not None else (None, None)
+    if init_checkpoint is not None:
         init_model = load_checkpoint(init_checkpoint)
     steps = cfg.iterations if stop_after is None else stop_after
     from tqdm import tqdm
@@ -329,42 +294,6 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     save_checkpoint(out_dir / "model.pt", model, meta)
     write_json(out_dir / "train_log.json", log)
     return log
-
-
-def init_stage(name: str | None, out_dir: str | Path, seed: int, threads: int, progress: bool = True, scene_cache: str | Path | None = None,
-               init_checkpoint: str | Path | None = None, stage_checkpoints: dict[str, Path] | None = None, device: str = "cpu") -> tuple[Path, dict]:  # fmt: skip
-    """The weights a run starts from: ``init_checkpoint``, else ``stage_checkpoints[name]``, else stage ``name``
-    (a preset or a soup, ``soup.SOUPS``) trained into ``out_dir/init`` with this seed, thread count and device.
-    Returns the file and its log entry (preset, trained_here, seconds or checkpoint, sha256)."""
-    import hashlib
-
-    stage_checkpoints = stage_checkpoints or {}
-    if init_checkpoint is None and name in stage_checkpoints:
-        init_checkpoint = stage_checkpoints[name]
-    if init_checkpoint is None:
-        from asyncevgs.e2v.soup import SOUPS, train_soup
-
-        t = time.time()
-        if name in SOUPS:
-            train_soup(SOUPS[name], Path(out_dir) / "init", seed, threads, progress, scene_cache=scene_cache, stage_checkpoints=stage_checkpoints, device=device)
-        elif name in PRESETS:
-            train_preset(name, Path(out_dir) / "init", seed, threads, progress, scene_cache, stage_checkpoints=stage_checkpoints, device=device)
-        else:
-            raise InputError(f"unknown init preset {name!r}")
-        init_checkpoint = Path(out_dir) / "init" / "model.pt"
-        info = {"preset": name, "trained_here": True, "seconds": time.time() - t}
-    else:
-        info = {"preset": name, "trained_here": False, "checkpoint": str(init_checkpoint)}
-    info["sha256"] = hashlib.sha256(Path(init_checkpoint).read_bytes()).hexdigest()
-    return Path(init_checkpoint), info
-
-
-def train_preset(name: str, out_dir: str | Path, seed: int, threads: int, progress: bool = True, scene_cache: str | Path | None = None,
-                 device: str = "cpu", **kwargs: Any) -> dict:  # fmt: skip
-    """:func:`train` on preset ``name`` with this seed, thread count and device; ``scene_cache`` reaches it only if
-    it trains on 3D scenes (a chain of stages mixes planar and 3D presets). ``kwargs``: the rest of :func:`train`'s."""
-    cfg = replace(PRESETS[name], seed=seed, threads=threads, device=device)
-    return train(cfg, out_dir, progress, scene_cache=scene_cache if cfg.scenes is not None else None, **kwargs)
 
 
 def dump_config(cfg: TrainConfig) -> str:

@@ -3,7 +3,9 @@
 A soup trains its ``init`` preset once (with that preset's own first stages, back to round 1, unless a
 checkpoint of it is given), fine-tunes each member from those weights, and writes the uniform mean of
 the members' weights (``checkpoint.average_checkpoints``). The shipped clean network
-(``weights/firenet_asyncevgs_clean.pt``) is the soup ``firenet-3d-clean-cpu``.
+(``weights/firenet_asyncevgs_clean.pt``) is the soup ``firenet-3d-clean-cpu``. This module holds the
+recipes, their checks and the averaging; ``train.train_soup`` trains one (its init and members are
+stages of a chain, and a chain may hold a soup, so the chain lives in one place: ``train.py``).
 """
 
 from __future__ import annotations
@@ -17,8 +19,8 @@ from pathlib import Path
 import torch
 
 from asyncevgs.e2v.checkpoint import average_checkpoints, save_checkpoint
-from asyncevgs.e2v.presets import PRESETS
-from asyncevgs.e2v.train import build, evaluate, init_stage, stages, train_preset, validation_set
+from asyncevgs.e2v.training.loop import build, evaluate, validation_set
+from asyncevgs.e2v.training.presets import PRESETS
 from asyncevgs.errors import InputError
 from asyncevgs.fileio import write_json
 
@@ -41,23 +43,9 @@ SOUPS: dict[str, SoupRecipe] = {
 }
 
 
-def soup_stages(recipe: SoupRecipe) -> list[str]:
-    """The presets a soup trains before its members: its init, then that one's stages (``train.stages``)."""
-    return [recipe.init, *stages(recipe.init)]
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
-def train_soup(recipe: SoupRecipe, out_dir: str | Path, seed: int = 0, threads: int = 1, progress: bool = True,
-               init_checkpoint: str | Path | None = None, scene_cache: str | Path | None = None,
-               stage_checkpoints: dict[str, Path] | None = None, device: str = "cpu") -> dict:  # fmt: skip
-    """Train ``recipe`` into ``out_dir``: ``init/`` (unless ``init_checkpoint`` holds its result),
-    ``member<i>/`` per member, and ``model.pt`` (their mean) + ``train_log.json``; returns the log.
-    ``seed``, ``threads`` and ``device`` apply to every stage; ``scene_cache`` and ``stage_checkpoints`` (results of
-    the init's own stages, or of the init itself) as in :func:`train.train`. The log's ``val`` is the
-    mean's score on the first member's held-out set (each member's own is in ``members``)."""
+def check_recipe(recipe: SoupRecipe) -> None:
+    """InputError unless ``recipe`` can be trained: known presets, two members or more, each starting where
+    the soup starts and of the start's architecture (found now, not after hours of training)."""
     for name in (recipe.init, *(m for m, _ in recipe.members)):
         if name not in PRESETS:
             raise InputError(f"soup recipe names an unknown preset {name!r}")
@@ -68,20 +56,24 @@ def train_soup(recipe: SoupRecipe, out_dir: str | Path, seed: int = 0, threads: 
     for name, _ in recipe.members:
         if PRESETS[name].init not in (None, recipe.init):  # it would silently start elsewhere than its preset says
             raise InputError(f"soup member {name!r} starts from {PRESETS[name].init!r}, not from the soup's start {recipe.init!r}")
-        if shapes[name] != shapes[recipe.init]:  # found now, not after hours of training
+        if shapes[name] != shapes[recipe.init]:
             raise InputError(f"soup member {name!r} has another architecture than the soup's start {recipe.init!r}: {shapes[name]} vs {shapes[recipe.init]}")
-    out_dir = Path(out_dir)
-    t_start = time.time()
 
-    init_checkpoint, init_info = init_stage(recipe.init, out_dir, seed, threads, progress, scene_cache, init_checkpoint, stage_checkpoints, device=device)
-    members = []
-    for i, (name, stop_after) in enumerate(recipe.members):
-        print(f"[e2v train] soup member {i + 1}/{len(recipe.members)}: {name}" + (f", stopped after {stop_after} steps" if stop_after else ""),
-              file=sys.stderr, flush=True)  # fmt: skip
-        log = train_preset(name, out_dir / f"member{i}", seed, threads, progress, scene_cache, device, stop_after=stop_after, init_checkpoint=init_checkpoint)
-        path = out_dir / f"member{i}" / "model.pt"
-        members.append({"preset": name, "stop_after": stop_after, "file": str(path), "sha256": _sha256(path), "val": log["val"][-1],
-                        "train_seconds": log["train_seconds"]})  # fmt: skip
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def member_entry(name: str, stop_after: int | None, path: Path, log: dict) -> dict:
+    """A trained member's entry in the soup's log: its preset, file (``path``), sha256 and last held-out score."""
+    return {"preset": name, "stop_after": stop_after, "file": str(path), "sha256": _sha256(path), "val": log["val"][-1],
+            "train_seconds": log["train_seconds"]}  # fmt: skip
+
+
+def average_members(recipe: SoupRecipe, members: list[dict], out_dir: Path, seed: int, threads: int, progress: bool, scene_cache: str | Path | None,
+                    init_info: dict, t_start: float) -> dict:  # fmt: skip
+    """The soup of trained ``members`` (:func:`member_entry`): their mean written to ``out_dir/model.pt``,
+    scored on the first member's held-out set, and ``train_log.json``; returns the log."""
     model = average_checkpoints([m["file"] for m in members])
     first_cfg = replace(PRESETS[recipe.members[0][0]], seed=seed, threads=threads)
     va_vox, va_gt = validation_set(first_cfg, progress, scene_cache)

@@ -18,8 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
-from asyncevgs.e2v.data import SequenceConfig
-from asyncevgs.e2v.data3d import SceneSetConfig
+from asyncevgs.e2v.training.data import SequenceConfig
+from asyncevgs.e2v.training.data3d import SceneSetConfig
 
 
 @dataclass
