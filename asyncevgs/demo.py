@@ -80,7 +80,12 @@ def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = Tr
         rep = check_scene(scene)
         if not rep.ok:
             raise InputError("simulated scene fails validation: " + "; ".join(rep.problems), scene)
-        return f"valid ({len(rep.listing)} parts: scene.json, rgb/, rgb_test/, events, gt/cameras.json)"
+        s = rep.summary  # what check_scene found, by field (a valid scene has rgb/ and a scanned event file)
+        ev, gt = s["events"], s.get("gt_cameras")
+        parts = [f"{s['rgb']['frames']} RGB + {s.get('rgb_test', {}).get('frames', 0)} sharp test frames",
+                 f"{Path(ev['path']).name} with {ev['count']:,} events ({ev['width']}x{ev['height']})"]
+        parts += [f"gt/cameras.json with {gt['rgb']} RGB + {gt['event']} event cameras"] if gt else []
+        return "valid: " + ", ".join(parts)
 
     stage("scene check", check)
 

@@ -44,9 +44,9 @@ from typing import Any
 import numpy as np
 
 from asyncevgs.errors import InputError
+from asyncevgs.events.open import EVENT_SUFFIXES  # the readers' table: one list of event-file suffixes
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
-EVENT_SUFFIXES = (".raw", ".dat", ".h5", ".hdf5", ".txt", ".zip", ".npz", ".aedat4")
 SCENE_FORMAT_VERSION = 1
 
 
@@ -82,6 +82,7 @@ def list_images(folder: Path) -> list[Path]:
 
 
 def find_event_file(root: Path) -> list[Path]:
+    """The ``events.<ext>`` files at ``root`` whose suffix a reader knows (``EVENT_SUFFIXES``), sorted."""
     return sorted(p for p in root.glob("events.*") if p.is_file() and p.suffix.lower() in EVENT_SUFFIXES)
 
 
@@ -223,83 +224,107 @@ def _image_sizes(files: list[Path], root: Path, problems: list[str]) -> dict[tup
 
 
 def check_scene(root: str | Path, scan_events: bool = True) -> SceneReport:
-    """Validate a scene folder, collecting every problem instead of stopping at the first."""
+    """Validate a scene folder, collecting every problem instead of stopping at the first: scene.json's
+    schema, the images of rgb/ and rgb_test/, the event file (its size and, with ``scan_events``, a full
+    scan) and gt/cameras.json, each part adding its line to the listing and its numbers to the summary."""
     root = Path(root)
     rep = SceneReport(str(root))
-    P, L = rep.problems, rep.listing
     if not root.is_dir():
-        P.append(f"{root}: scene folder does not exist")
+        rep.problems.append(f"{root}: scene folder does not exist")
         return rep
     root = root.resolve()
+    meta = _check_meta(root, rep)
+    for sub, required in (("rgb", True), ("rgb_test", False)):
+        _check_images(root, sub, required, meta, rep)
+    _check_event_file(root, meta, scan_events, rep)
+    _check_gt_cameras(root, rep)
+    return rep
 
+
+def _check_meta(root: Path, rep: SceneReport) -> dict[str, Any]:
+    """scene.json's part of check_scene: its schema (version, camera sizes, contrast threshold); returns
+    its object ({} when missing or unreadable)."""
+    P = rep.problems
     meta: dict[str, Any] = {}
     mp = root / "scene.json"
     if not mp.exists():
         P.append("scene.json: missing")
-    else:
-        try:
-            obj = read_json(mp)
-            if isinstance(obj, dict):
-                meta = obj
-            else:
-                P.append("scene.json: must hold a JSON object")
-        except InputError as e:
-            P.append(str(e))
-    if meta:
-        v = meta.get("format_version")
-        if v != SCENE_FORMAT_VERSION:
-            P.append(f"scene.json: format_version is {v!r}, this build reads {SCENE_FORMAT_VERSION}")
-        for cam in ("rgb_camera", "event_camera"):
-            c = meta.get(cam)
-            if not isinstance(c, dict):
-                P.append(f"scene.json: '{cam}' missing or not an object")
-                continue
-            for k in ("width", "height"):
-                if not isinstance(c.get(k), int) or c[k] <= 0:
-                    P.append(f"scene.json: '{cam}.{k}' must be a positive integer, got {c.get(k)!r}")
-        ct = (meta.get("event_camera") or {}).get("contrast_threshold") if isinstance(meta.get("event_camera"), dict) else None
-        if ct is not None and (not isinstance(ct, (int, float)) or not 0 < ct < 5):
-            P.append(f"scene.json: 'event_camera.contrast_threshold' must be a positive number or null, got {ct!r}")
-        L.append(f"scene.json: format_version {v}")
-
-    for sub, required in (("rgb", True), ("rgb_test", False)):
-        files = list_images(root / sub)
-        if not files:
-            if required:
-                P.append(f"{sub}/: missing or holds no images")
+        return meta
+    try:
+        obj = read_json(mp)
+        if isinstance(obj, dict):
+            meta = obj
+        else:
+            P.append("scene.json: must hold a JSON object")
+    except InputError as e:
+        P.append(str(e))
+    if not meta:
+        return meta
+    v = meta.get("format_version")
+    if v != SCENE_FORMAT_VERSION:
+        P.append(f"scene.json: format_version is {v!r}, this build reads {SCENE_FORMAT_VERSION}")
+    for cam in ("rgb_camera", "event_camera"):
+        c = meta.get(cam)
+        if not isinstance(c, dict):
+            P.append(f"scene.json: '{cam}' missing or not an object")
             continue
-        sizes = _image_sizes(files, root, P)
-        desc = ", ".join(f"{w}x{h} ({n})" for (w, h), n in sizes.items())
-        L.append(f"{sub}/: {len(files)} frames, {desc}")
-        rep.summary[sub] = {"frames": len(files), "sizes": [list(s) for s in sizes]}
-        if len(sizes) > 1:
-            P.append(f"{sub}/: mixed frame sizes {desc}")
-        rc = meta.get("rgb_camera") if isinstance(meta.get("rgb_camera"), dict) else None
-        if rc and len(sizes) == 1 and (rc.get("width"), rc.get("height")) != next(iter(sizes)):
-            w, h = next(iter(sizes))
-            P.append(f"{sub}/: frames are {w}x{h} but scene.json says rgb_camera {rc.get('width')}x{rc.get('height')}")
+        for k in ("width", "height"):
+            if not isinstance(c.get(k), int) or c[k] <= 0:
+                P.append(f"scene.json: '{cam}.{k}' must be a positive integer, got {c.get(k)!r}")
+    ct = (meta.get("event_camera") or {}).get("contrast_threshold") if isinstance(meta.get("event_camera"), dict) else None
+    if ct is not None and (not isinstance(ct, (int, float)) or not 0 < ct < 5):
+        P.append(f"scene.json: 'event_camera.contrast_threshold' must be a positive number or null, got {ct!r}")
+    rep.listing.append(f"scene.json: format_version {v}")
+    return meta
 
+
+def _check_images(root: Path, sub: str, required: bool, meta: dict[str, Any], rep: SceneReport) -> None:
+    """One image folder's part of check_scene (``sub``: rgb or rgb_test): every image decodes, one size,
+    the size scene.json gives the RGB camera."""
+    P = rep.problems
+    files = list_images(root / sub)
+    if not files:
+        if required:
+            P.append(f"{sub}/: missing or holds no images")
+        return
+    sizes = _image_sizes(files, root, P)
+    desc = ", ".join(f"{w}x{h} ({n})" for (w, h), n in sizes.items())
+    rep.listing.append(f"{sub}/: {len(files)} frames, {desc}")
+    rep.summary[sub] = {"frames": len(files), "sizes": [list(s) for s in sizes]}
+    if len(sizes) > 1:
+        P.append(f"{sub}/: mixed frame sizes {desc}")
+    rc = meta.get("rgb_camera") if isinstance(meta.get("rgb_camera"), dict) else None
+    if rc and len(sizes) == 1 and (rc.get("width"), rc.get("height")) != next(iter(sizes)):
+        w, h = next(iter(sizes))
+        P.append(f"{sub}/: frames are {w}x{h} but scene.json says rgb_camera {rc.get('width')}x{rc.get('height')}")
+
+
+def _check_event_file(root: Path, meta: dict[str, Any], scan_events: bool, rep: SceneReport) -> None:
+    """The event file's part of check_scene: exactly one ``events.<ext>`` at the root, then :func:`_check_events`."""
     evs = find_event_file(root)
     if not evs:
-        P.append("events.<ext>: no event file at the scene root")
+        rep.problems.append("events.<ext>: no event file at the scene root")
     elif len(evs) > 1:
-        P.append(f"events.<ext>: several event files {[p.name for p in evs]}; keep one")
+        rep.problems.append(f"events.<ext>: several event files {[p.name for p in evs]}; keep one")
     else:
         _check_events(evs[0], meta, root, scan_events, rep)
 
+
+def _check_gt_cameras(root: Path, rep: SceneReport) -> None:
+    """gt/'s part of check_scene: cameras.json's schema (``validate_cameras``) and its frame counts."""
+    P = rep.problems
     cp = root / "gt" / "cameras.json"
     if cp.exists():
         try:
             frames = frames_of(read_json(cp), cp)
             P.extend(validate_cameras(frames, root, "gt/cameras.json"))
             n = {c: sum(1 for f in frames if isinstance(f, dict) and f.get("camera") == c) for c in ("rgb", "event")}
-            L.append(f"gt/cameras.json: {len(frames)} frames ({n['rgb']} rgb, {n['event']} event)")
+            rep.listing.append(f"gt/cameras.json: {len(frames)} frames ({n['rgb']} rgb, {n['event']} event)")
             rep.summary["gt_cameras"] = n
         except InputError as e:
             P.append(str(e).replace(str(root) + "/", ""))
     elif (root / "gt").is_dir():
         P.append("gt/: present but has no cameras.json")
-    return rep
 
 
 def _check_events(ev: Path, meta: dict[str, Any], root: Path, scan_events: bool, rep: SceneReport) -> None:

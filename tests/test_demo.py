@@ -15,6 +15,10 @@ def test_demo_tiny_runs_every_built_stage(tmp_path, capsys):
     assert ran == ["simulate", "scene check", "events to frames (learned E2V)", "poses (gt backend)",
                    "train 3dgs (cpu preset)", "evaluate (novel views)"]
     assert all(s["status"] == "not yet" for s in summary["stages"][6:]) and len(summary["stages"]) == 8
+    sim, check = summary["stages"][0]["result"], summary["stages"][1]["result"]  # the check's line comes from its report's fields
+    n_events = sim.split(" events")[0].rsplit(" ", 1)[-1]
+    n_rgb = len(list((out / "scene" / "rgb").iterdir()))
+    assert check.startswith(f"valid: {n_rgb} RGB + ") and f"with {n_events} events" in check, (sim, check)
     metrics = json.loads((out / "train_3dgs" / "metrics.json").read_text())
     assert metrics["steps"] == 60 and 5 < metrics["psnr"] < 60
     frames = json.loads((out / "e2v" / "frames.json").read_text())

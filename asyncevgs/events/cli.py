@@ -75,7 +75,7 @@ class Convert:
     """Sensor height, where the input does not say."""
 
     def run(self) -> int:
-        from asyncevgs.events.stats import convert_events
+        from asyncevgs.events.writers import convert_events
 
         if self.dst.exists() and not self.overwrite:
             raise InputError("output exists (use --overwrite to replace it)", self.dst)

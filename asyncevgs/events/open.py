@@ -11,7 +11,8 @@ from asyncevgs.events.base import EventReader
 
 Format = Literal["auto", "raw", "dat", "h5", "txt", "npz", "aedat4"]
 
-_SUFFIX: dict[str, str] = {
+# suffix -> format where the content has no signature; also the event files a scene folder holds (asyncevgs.scene)
+EVENT_SUFFIXES: dict[str, str] = {
     ".raw": "raw",
     ".dat": "dat",
     ".h5": "h5",
@@ -38,14 +39,14 @@ def sniff_format(path: str | Path) -> str:
         return "h5"
     if head.startswith(b"#!AER-DAT4"):
         return "aedat4"
-    suffix = _SUFFIX.get(path.suffix.lower())
+    suffix = EVENT_SUFFIXES.get(path.suffix.lower())
     if head.startswith(b"PK") and zipfile.is_zipfile(path):
         return "npz" if suffix == "npz" else "txt"
     if head.startswith(b"%"):
         return "dat" if suffix == "dat" else "raw"
     if suffix is None:
         raise InputError(
-            f"unknown event file type {path.suffix!r} (known: {', '.join(sorted(_SUFFIX))})", path
+            f"unknown event file type {path.suffix!r} (known: {', '.join(sorted(EVENT_SUFFIXES))})", path
         )
     return suffix
 

@@ -1,4 +1,4 @@
-"""Streaming summaries and conversion of event files (bounded memory, any size)."""
+"""Streaming summaries of event files (bounded memory, any size); conversion is ``writers.convert_events``."""
 
 from __future__ import annotations
 
@@ -10,11 +10,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from asyncevgs.errors import InputError
-from asyncevgs.events.base import Events, Triggers
 from asyncevgs.events.open import open_events
 from asyncevgs.events.size import resolve_sensor_size
-from asyncevgs.events.writers import EventWriter, WriteFormat
 
 
 @dataclass
@@ -81,54 +78,3 @@ def event_info(
 
 def _size(path: str | Path) -> int:
     return Path(path).stat().st_size
-
-
-def convert_events(
-    src: str | Path,
-    dst: str | Path,
-    fmt: WriteFormat | None = None,
-    width: int | None = None,
-    height: int | None = None,
-    sort: bool = False,
-    progress: bool = False,
-) -> int:
-    """Copy ``src`` (any readable format) to ``dst`` (our HDF5 or EVT 3.0). Returns the event count.
-
-    ``sort=True`` repairs a stream whose timestamps decrease: it holds the whole stream in memory
-    (13 bytes per event) and sorts it stably by time. Without it the copy streams in bounded memory.
-    The sensor size (written into ``dst``'s header) is ``resolve_sensor_size(src, None, width, height)``:
-    a ``width``/``height`` that contradicts ``src``'s header, or a size nothing states, is an InputError.
-    """
-    src, dst = Path(src), Path(dst)
-    if src.resolve() == dst.resolve():
-        raise InputError("output would overwrite the input", dst)
-    size = resolve_sensor_size(src, None, width, height)
-    with open_events(src, size.width, size.height) as r:
-        n = 0
-        with EventWriter(dst, r.width, r.height, fmt) as w:
-            if sort:
-                r.check_order = False
-                ev = r.load()
-                order = np.argsort(ev.t, kind="stable")
-                ev = ev[order]
-                tr = r.triggers()
-                w.append(ev, _sorted(tr))
-                return len(ev)
-            bar = tqdm(unit="ev", unit_scale=True, desc="convert", disable=not progress, leave=False)
-            taken = 0
-            for ev in r.chunks():
-                new = r._triggers[taken:]  # triggers decoded with this batch
-                taken = len(r._triggers)
-                w.append(ev, _sorted(Triggers.concatenate(new)) if new else None)
-                n += len(ev)
-                bar.update(len(ev))
-            bar.close()
-            new = r._triggers[taken:]
-            if new:
-                w.append(Events.empty(), _sorted(Triggers.concatenate(new)))
-    return n
-
-
-def _sorted(tr: Triggers) -> Triggers:
-    o = np.argsort(tr.t, kind="stable")
-    return Triggers(tr.t[o], tr.value[o], tr.id[o])

@@ -92,29 +92,31 @@ def simulate_scene(seed: int, cfg: SceneSetConfig, root: str | Path, threads: in
 
 
 def load_scene_stream(root: str | Path) -> SceneStream:
-    """A simulated scene folder (``asyncevgs simulate``) -> :class:`SceneStream`."""
+    """A simulated scene folder (``asyncevgs simulate``) -> :class:`SceneStream`, read through
+    ``asyncevgs.scene.load_scene`` (scene.json, gt/cameras.json, the event file) and the one size rule."""
     from PIL import Image
 
     from asyncevgs.events import open_events
+    from asyncevgs.events.size import scene_sensor_size
+    from asyncevgs.scene import load_scene
 
     root = Path(root)
     try:
-        meta = json.loads((root / "scene.json").read_text())
-        cams = json.loads((root / "gt" / "cameras.json").read_text())
-    except (OSError, ValueError) as e:
+        scene = load_scene(root)
+    except InputError as e:
         raise InputError(f"not a simulated scene folder with GT frames ({e})", root) from e
-    frames = cams["frames"] if isinstance(cams, dict) else cams
-    ev_frames = sorted((f for f in frames if f["camera"] == "event"), key=lambda f: f["t_us"])
+    missing = [name for name, there in (("scene.json", (scene.root / "scene.json").is_file()), ("gt/cameras.json", scene.gt_cameras is not None),
+                                        ("events.<ext>", scene.events is not None)) if not there]  # fmt: skip
+    if missing:
+        raise InputError(f"not a simulated scene folder with GT frames (no {', '.join(missing)})", root)
+    ev_frames = sorted((f for f in scene.gt_cameras if f["camera"] == "event"), key=lambda f: f["t_us"])
     if not ev_frames:
         raise InputError("gt/cameras.json has no event-camera GT frames", root)
-    gt = np.stack([np.asarray(Image.open(root / f["file"])).astype(np.float32) / 65535.0 for f in ev_frames])
-    from asyncevgs.events.size import resolve_sensor_size
-
-    ev_path = root / meta["event_camera"]["file"]
-    W, H = resolve_sensor_size(ev_path, meta)  # the file's header and scene.json must agree
-    with open_events(ev_path, W, H) as r:
+    gt = np.stack([np.asarray(Image.open(scene.root / f["file"])).astype(np.float32) / 65535.0 for f in ev_frames])
+    W, H = scene_sensor_size(scene)  # the file's header and scene.json must agree
+    with open_events(scene.events, W, H) as r:
         events = r.load()
-    C = float(meta["event_camera"].get("contrast_threshold") or 0.2)
+    C = float(scene.contrast_threshold or 0.2)
     times = np.array([f["t_us"] for f in ev_frames], np.int64)
     return SceneStream(events, W, H, times, gt, C, root.name)
 
