@@ -102,17 +102,20 @@ def confidence(event_frame: Tensor, cfg: StructureConfig = StructureConfig()) ->
 
 
 def structure_loss(render: Tensor, event_frame: Tensor, weight: Tensor | None = None,
-                   cfg: StructureConfig = StructureConfig()) -> Tensor:
+                   cfg: StructureConfig = StructureConfig(), event_structure: Tensor | None = None) -> Tensor:
     """L_struct of renders [B, H, W, C] (RGB or gray) against E2V frames [B, H, W, 1]; a scalar.
 
-    weight: W [B, H, W, 1] (computed from the event frame when None; pass it to reuse a cached one).
+    weight: W [B, H, W, 1] (computed from the event frame when None; pass it to reuse a cached one);
+    event_structure: S(event_frame) [B, H, W, 1], likewise (both depend on the event frame only).
     """
     s = check_shape("render", render, ("B", "H", "W", "C"))
     check_shape("event_frame", event_frame, (s["B"], s["H"], s["W"], "C"))
     w = confidence(event_frame, cfg) if weight is None else weight
     check_shape("weight", w, (s["B"], s["H"], s["W"], 1))
+    se = structure(event_frame, cfg) if event_structure is None else event_structure
+    check_shape("event_structure", se, (s["B"], s["H"], s["W"], 1))
     sr = structure(render, cfg).permute(0, 3, 1, 2)
-    se = structure(event_frame, cfg).permute(0, 3, 1, 2).detach()
+    se = se.permute(0, 3, 1, 2).detach()
     cs = ssim_map(sr, se, cfg.window_size, cfg.window_sigma, padding="valid", cs_only=True)
     r = cfg.window_size // 2  # valid windows: W cropped to the pixels they are centred on
     return 1.0 - (w.permute(0, 3, 1, 2)[:, :, r : s["H"] - r, r : s["W"] - r] * cs).mean()

@@ -12,7 +12,8 @@ training resolution below the sensor's, counts are averaged over each ``f x f`` 
 compares the log of the block's rendered intensity with the mean count, which is exact where the
 block's log-intensity change is uniform.
 
-The confidence map W of L_struct depends only on the E2V frame: it is computed once per view.
+The confidence map W of L_struct and the frame's structure map S depend only on the E2V frame:
+they are computed once per view.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ class EventViews:
     sensor: tuple[int, int]  # (width, height) of the frames in cameras.json
     counts: EventCounts | None = None  # windows [t_us[k], t_us[k+1]) at the sensor's resolution
     weights: Tensor | None = None  # W maps [M,H,W,1] (None until :meth:`compute_weights`)
+    structures: Tensor | None = None  # S of the E2V frames [M,H,W,1] (likewise)
 
     @property
     def width(self) -> int:
@@ -74,11 +76,12 @@ class EventViews:
         return c
 
     def compute_weights(self, dilation: int = 0) -> None:
-        """W of every view (L_struct's confidence map), once."""
-        from asyncevgs.losses.structure import StructureConfig, confidence
+        """W (L_struct's confidence map) and S (structure map) of every view's E2V frame, once."""
+        from asyncevgs.losses.structure import StructureConfig, confidence, structure
 
         cfg = StructureConfig(dilation=dilation)
         self.weights = torch.cat([confidence(self.images[i : i + 1], cfg) for i in range(len(self))])
+        self.structures = torch.cat([structure(self.images[i : i + 1], cfg) for i in range(len(self))])
 
 
 def load_event_views(frames: list[dict[str, Any]], paths: list[Path], max_width: int) -> EventViews:

@@ -162,9 +162,9 @@ class EventTrainer(Trainer):
 
         def l_struct() -> Tensor:
             imgs, _, ids = event_renders()
-            assert ev.weights is not None
+            assert ev.weights is not None and ev.structures is not None
             return structure_loss(to_gray(imgs), ev.images[ids].to(self.device), ev.weights[ids].to(self.device),
-                                  self.struct_cfg)
+                                  self.struct_cfg, ev.structures[ids].to(self.device))
 
         def l_reg_e() -> Tensor:
             imgs, vms, ids = event_renders()
