@@ -70,7 +70,7 @@ def train_and_eval(scene: Path, poses: Path, run: Path, method: str, args, stage
     from asyncevgs.train.config import preset
     from asyncevgs.train.run import train_run
 
-    cfg = dataclasses.replace(preset("cpu", method), seed=args.seed)
+    cfg = dataclasses.replace(preset("cpu", method), seed=args.seed, threads=args.threads)
     marker = run / "bench.json"  # what this run folder was trained with
     want = {"method": method, "max_steps": args.max_steps, "seed": args.seed, "stage1": str(stage1) if stage1 else None}
     done = marker.is_file() and json.loads(marker.read_text()) == want and (run / "summary.json").is_file()
@@ -88,6 +88,25 @@ def train_and_eval(scene: Path, poses: Path, run: Path, method: str, args, stage
             "ssim_aligned": m["ssim_aligned"], "train_s": s["train_seconds"], "train_wall_s": round(wall, 1),
             "steps": s["steps"], "ms_per_step": s["ms_per_step"], "num_gaussians": s["num_gaussians"],
             "stage1_seconds": s.get("stage1_seconds"), "complete": s["complete"]}
+
+
+def pose_refinement(scene: Path, poses: Path, run: Path) -> dict:
+    """Pose errors against GT (median rotation deg / centre % per camera) of the poses folder and of
+    the run's refined cameras, for the runs that refine poses (bench only: reads gt/)."""
+    from asyncevgs.poses.gt import gt_pose_errors
+    from asyncevgs.scene import load_scene
+
+    cams = json.loads((run / "cameras.json").read_text())
+    if not any(f.get("refined") for f in cams):
+        return {}
+    sc = load_scene(scene)
+
+    def short(frames: list[dict]) -> dict:
+        e, _ = gt_pose_errors(sc, frames)
+        return {k: None if v is None else [round(v["rot_deg_median"], 3), round(v["centre_pct_median"], 3)]
+                for k, v in e.items()}
+
+    return {"pose_err_in": short(json.loads((poses / "cameras.json").read_text())), "pose_err_out": short(cams)}
 
 
 def run_preset(preset: str, args, rows: list[dict]) -> None:
@@ -117,6 +136,7 @@ def run_preset(preset: str, args, rows: list[dict]) -> None:
                "stage1_reused": str(stage1) if stage1 else None}
         try:
             row.update(train_and_eval(scene, poses, run, base, args, stage1, work / f"counts_{kind}"))
+            row.update(pose_refinement(scene, poses, run))
         except Exception as e:  # one failed row must not lose the others
             row["error"] = f"{type(e).__name__}: {e}"
         rows[:] = [r for r in rows if (r["scene"], r["method"]) != (preset, method)] + [row]
@@ -127,8 +147,13 @@ def run_preset(preset: str, args, rows: list[dict]) -> None:
 def fmt(r: dict) -> str:
     if "error" in r:
         return f"{r['scene']:7s} {r['method']:18s} FAILED: {r['error']}"
+    pe = ""
+    if r.get("pose_err_out"):
+        pe = "  pose err (deg, %) rgb {} -> {}, event {} -> {}".format(
+            r["pose_err_in"].get("rgb"), r["pose_err_out"].get("rgb"), r["pose_err_in"].get("event"),
+            r["pose_err_out"].get("event"))
     return (f"{r['scene']:7s} {r['method']:18s} PSNR {r['psnr']:6.2f} SSIM {r['ssim']:.3f} (aligned {r['psnr_aligned']:.2f})"
-            f"  train {r['train_s']:6.0f} s  {r['ms_per_step']:6.1f} ms/step  poses {r['poses'][:24]}")
+            f"  train {r['train_s']:6.0f} s  {r['ms_per_step']:6.1f} ms/step  poses {r['poses'][:24]}{pe}")
 
 
 def _cell(v, best: bool, f: str) -> str:
@@ -196,6 +221,7 @@ def main() -> int:
     ap.add_argument("--merge", action="store_true", help="keep the rows of an earlier JSON of the same --name")
     ap.add_argument("--retrain", action="store_true", help="retrain finished run folders")
     ap.add_argument("--name", default="quality")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads per training (1 when two benches share 2 cores)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args()
     path = RESULTS / f"{args.name}.json"
