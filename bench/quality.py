@@ -111,6 +111,7 @@ def pose_refinement(scene: Path, poses: Path, run: Path) -> dict:
 
 def run_preset(preset: str, args, rows: list[dict]) -> None:
     from asyncevgs.poses.gt import gt_event_frames
+    from asyncevgs.train.run import Interrupted
     from asyncevgs.scene import load_scene
 
     scene = ensure_scene(preset, "realistic", args.seed)
@@ -137,6 +138,8 @@ def run_preset(preset: str, args, rows: list[dict]) -> None:
         try:
             row.update(train_and_eval(scene, poses, run, base, args, stage1, work / f"counts_{kind}"))
             row.update(pose_refinement(scene, poses, run))
+        except Interrupted:  # Ctrl-C / SIGTERM: stop the bench (the run folder resumes with --resume)
+            raise
         except Exception as e:  # one failed row must not lose the others
             row["error"] = f"{type(e).__name__}: {e}"
         rows[:] = [r for r in rows if (r["scene"], r["method"]) != (preset, method)] + [row]

@@ -79,9 +79,7 @@ class Train:
     """No progress bar."""
 
     def config(self):
-        from asyncevgs.train.config import preset
-
-        from asyncevgs.train.config import is_event_method
+        from asyncevgs.train.config import is_event_method, preset
 
         cfg = preset(self.preset, self.method)
         s2 = cfg.stage2

@@ -98,7 +98,7 @@ class Stage2Config:
     learn_contrast: bool = False  # optimise c (log-parametrised, Adam) instead of keeping it fixed
     contrast_lr: float = 1e-3  # Adam lr of log c when learnt
     pose_opt: bool = True  # refine every RGB and event view's pose (gsplat's 9-D delta)
-    pose_lr: float = 1e-5  # Adam lr of the pose deltas (gsplat simple_trainer)
+    pose_lr: float = 1e-5  # Adam lr of the pose deltas (gsplat simple_trainer, for 30k steps; cpu: x 30k / steps)
     pose_reg: float = 1e-6  # Adam weight decay of the pose deltas (gsplat's pose_opt_reg)
     event_pairs_per_step: int = 1  # consecutive event-view pairs per step (2 event renders each, both get every term)
     reg_blur_sigma: float = 2.0  # g of L_reg-r: Gaussian blur sigma in training pixels (the paper leaves it open)
@@ -146,8 +146,9 @@ def _cpu_strategy(steps: int) -> StrategyConfig:
                           reset_every=int(steps * 0.4), cap_max=20_000)
 
 
-# the cpu preset of the event methods: Stage 2 steps (one RGB view and one event-view pair each) and, for
-# ours, Stage 1's (deblurgs) steps; sized for Stage 1 + Stage 2 <= 8 min on 2 cores at 320x180 (bench/quality.py)
+# the cpu preset of ours: Stage 2 steps (one RGB view and one event-view pair each) and Stage 1's (deblurgs)
+# steps; sized for Stage 1 + Stage 2 <= 8 min on 2 cores at 320x180 (bench/quality.py). lsenerf keeps the
+# schedule of deblurgs, the baseline it extends (1500 steps on cpu, 10k on paper).
 CPU_STAGE2 = {"steps": 900, "stage1_steps": 400}
 
 
@@ -157,9 +158,11 @@ def _cpu(method: Method) -> TrainConfig:
     # takes about 2.5 min on room, deblurgs (5 renders a step) about 8.5: over the issue's 4 min goal,
     # see bench/train.py. 3000 steps with a 30k cap scored 19.67 dB on room for 3dgs, 1500 / 20k 19.72.
     steps, s2 = 1500, Stage2Config()
-    if is_event_method(method):
+    if method.startswith("ours"):
         steps = CPU_STAGE2["steps"]
         s2 = dataclasses.replace(s2, stage1_steps=CPU_STAGE2["stage1_steps"])
+    if is_event_method(method):  # gsplat's pose lr is for 30k steps: the same movement budget in fewer
+        s2 = dataclasses.replace(s2, pose_lr=s2.pose_lr * 30_000 / steps)
     return _with_method(TrainConfig(
         method=method, preset="cpu", max_steps=steps, max_width=320, sh_degree_interval=max(steps // 6, 1),
         strategy=_cpu_strategy(steps), checkpoint_every=250, stage2=s2,
@@ -168,7 +171,7 @@ def _cpu(method: Method) -> TrainConfig:
 
 def _paper(method: Method) -> TrainConfig:
     # Stage 1 10k iterations, Stage 2 30k (paper Sec. 4), gsplat's learning rates and densification
-    steps = 30_000 if is_event_method(method) else 10_000
+    steps = 30_000 if method.startswith("ours") else 10_000
     return _with_method(TrainConfig(method=method, preset="paper", max_steps=steps, max_width=0, device="cuda",
                                     checkpoint_every=1000, log_every=50, stage2=Stage2Config(stage1_steps=10_000)))
 

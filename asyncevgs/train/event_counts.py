@@ -52,12 +52,17 @@ def build_event_counts(event_path: str | Path, times_us: Sequence[int], width: i
             for ev in reader.chunks(n=chunk_events, t0=int(t[0]), t1=int(t[-1])):
                 if len(ev) == 0:
                     continue
-                k = np.searchsorted(t, ev.t, side="right") - 1  # window index of each event
-                k0, k1 = int(k.min()), int(k.max())
-                lin = (k - k0) * HW + ev.y.astype(np.int64) * width + ev.x.astype(np.int64)
-                add = np.bincount(lin, weights=ev.p.astype(np.float64), minlength=(k1 - k0 + 1) * HW)
-                block = acc[k0 : k1 + 1].astype(np.int64) + np.rint(add).astype(np.int64).reshape(k1 - k0 + 1, HW)
-                acc[k0 : k1 + 1] = np.clip(block, _I16.min, _I16.max)
+                # events are in time order: each window is one contiguous run of the chunk, added one
+                # window at a time (memory: one H x W image, however many windows a sparse chunk spans)
+                et, lin, pol = ev.t, ev.y.astype(np.int64) * width + ev.x.astype(np.int64), ev.p.astype(np.float64)
+                if np.any(np.diff(et) < 0):  # a file not quite in time order: sort the chunk
+                    o = np.argsort(et, kind="stable")
+                    et, lin, pol = et[o], lin[o], pol[o]
+                bounds = np.searchsorted(et, t, side="left")
+                for k in np.flatnonzero(np.diff(bounds) > 0):
+                    a, b = bounds[k], bounds[k + 1]
+                    add = np.rint(np.bincount(lin[a:b], weights=pol[a:b], minlength=HW)).astype(np.int64)
+                    acc[k] = np.clip(acc[k].astype(np.int64) + add, _I16.min, _I16.max)
         arr.flush()
         del arr, acc
         os.replace(tmp, out)

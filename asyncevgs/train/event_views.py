@@ -7,7 +7,8 @@ PNG's luma) at the training resolution (downscaled by the same integer rule as t
 The signed per-pixel counts of each window between consecutive event-view times come from the
 scene's raw event file in one streamed pass (:func:`~asyncevgs.train.event_counts.build_event_counts`),
 cached on disk as int16 at the sensor's resolution. The cache is keyed by the event file's path,
-size and first / last MiB hash, the sensor size and the times (a mismatch rebuilds it). At a
+size, modification time and first / last MiB hash, the sensor size and the times (a mismatch
+rebuilds it). At a
 training resolution below the sensor's, counts are averaged over each ``f x f`` block: L_evs then
 compares the log of the block's rendered intensity with the mean count, which is exact where the
 block's log-intensity change is uniform.
@@ -111,15 +112,17 @@ def load_event_views(frames: list[dict[str, Any]], paths: list[Path], max_width:
 
 
 def _file_key(path: Path) -> dict[str, Any]:
-    """What identifies an event file's content cheaply: size and a hash of its first and last MiB."""
-    n = path.stat().st_size
+    """What identifies an event file's content cheaply: size, modification time and a hash of its first
+    and last MiB (a changed file rebuilds the counts; a touched one too, which is only slower)."""
+    st = path.stat()
+    n = st.st_size
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         h.update(fh.read(1 << 20))
         if n > 1 << 20:
             fh.seek(max(n - (1 << 20), 1 << 20))
             h.update(fh.read())
-    return {"file": str(path.resolve()), "bytes": n, "sha256_ends": h.hexdigest()}
+    return {"file": str(path.resolve()), "bytes": n, "mtime_ns": st.st_mtime_ns, "sha256_ends": h.hexdigest()}
 
 
 def attach_counts(ev: EventViews, event_path: Path, width: int, height: int, cache_dir: Path) -> None:

@@ -8,7 +8,9 @@ copy of the idea), the delta right-multiplies the camera-to-world pose:
 
 with R6 the Gram-Schmidt 6-D rotation of Zhou et al. 2019. We store camera_from_world, so
 ``viewmat' = T^-1 @ viewmat`` with ``T^-1 = [[R^T, -R^T dx], [0, 1]]``: dx is in the camera's own
-frame and world units. Adam with gsplat's lr 1e-5 and weight decay 1e-6 (``pose_opt_reg``).
+frame. gsplat's trainer normalises the world to a unit-sized scene before this; we do not, so the
+learnt translation is multiplied by ``translation_scale`` (the scene scale): a delta of 1e-3 moves
+a camera by 0.1 % of the scene here as there. Adam, weight decay 1e-6 (gsplat's ``pose_opt_reg``).
 """
 
 from __future__ import annotations
@@ -35,8 +37,9 @@ def rotation_6d_to_matrix(d6: Tensor) -> Tensor:
 class CameraOpt(nn.Module):
     """Learnable pose deltas [n, 9] for ``n`` cameras; ``forward(viewmats, ids)`` applies them."""
 
-    def __init__(self, n: int):
+    def __init__(self, n: int, translation_scale: float = 1.0):
         super().__init__()
+        self.translation_scale = float(translation_scale)
         self.embeds = nn.Embedding(n, 9)
         nn.init.zeros_(self.embeds.weight)
         self.register_buffer("identity", torch.tensor(IDENTITY_6D))
@@ -53,7 +56,8 @@ class CameraOpt(nn.Module):
         inv = torch.zeros((B, 4, 4), dtype=viewmats.dtype, device=viewmats.device)
         Rt = R.transpose(1, 2).to(viewmats.dtype)
         inv[:, :3, :3] = Rt
-        inv[:, :3, 3] = -(Rt @ d[:, :3, None].to(viewmats.dtype))[..., 0]
+        dx = (d[:, :3] * self.translation_scale).to(viewmats.dtype)
+        inv[:, :3, 3] = -(Rt @ dx[..., None])[..., 0]
         inv[:, 3, 3] = 1.0
         return inv @ viewmats
 

@@ -24,6 +24,7 @@ import json
 import shutil
 import signal
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -122,22 +123,48 @@ def make_trainer(scene_dir: Path, poses_dir: Path, cfg: TrainConfig, cache_dir: 
     views, xyz, rgb, frames = load_training_data(scene_dir, poses_dir, cfg)
     if not is_event_method(cfg.method):
         return Trainer(cfg, views, xyz, rgb), frames
+    from asyncevgs.train.event_views import attach_counts
+    from asyncevgs.train.stage2 import EventTrainer
+
+    data = load_event_data(scene_dir, poses_dir, cfg)
+    attach_counts(data.views, data.event_file, data.width, data.height, cache_dir)
+    trainer = EventTrainer(cfg, views, xyz, rgb, data.views, g_ref, data.contrast)
+    return trainer, frames + data.frames
+
+
+@dataclass
+class EventData:
+    """What the event methods read besides the RGB views (checked before any training starts)."""
+
+    views: Any  # EventViews
+    frames: list[dict]  # their cameras.json entries, in the views' (time) order
+    event_file: Path
+    width: int  # the event sensor's size
+    height: int
+    contrast: float | None  # scene.json's contrast threshold
+
+
+def load_event_data(scene_dir: Path, poses_dir: Path, cfg: TrainConfig) -> EventData:
+    """The event views of a poses folder and the scene's event file and sensor size, validated."""
     from asyncevgs.events.size import scene_sensor_size
     from asyncevgs.poses.folder import load_poses
     from asyncevgs.scene import load_scene
-    from asyncevgs.train.event_views import attach_counts, load_event_views
-    from asyncevgs.train.stage2 import EventTrainer
+    from asyncevgs.train.event_views import load_event_views
 
     poses = load_poses(poses_dir, scene_dir)
     ev_frames = poses.event_frames()
     events = load_event_views(ev_frames, [poses.image_path(f, scene_dir) for f in ev_frames], cfg.max_width)
     scene = load_scene(scene_dir)
+    if scene.events is None:
+        raise InputError(f"{cfg.method} needs the scene's event file (events.<ext>) for the event counts", scene_dir)
     size = scene_sensor_size(scene)
-    assert scene.events is not None and size is not None
-    attach_counts(events, scene.events, size.width, size.height, cache_dir)
+    if size is None or events.sensor != (size.width, size.height):
+        raise InputError(f"cameras.json's event views are {events.sensor[0]}x{events.sensor[1]} but the event sensor "
+                         f"is {size.width}x{size.height} ({size.source})" if size else "event sensor size unknown",
+                         poses.root / "cameras.json")
     by_name = {f["name"]: f for f in ev_frames}
-    trainer = EventTrainer(cfg, views, xyz, rgb, events, g_ref, scene.contrast_threshold)
-    return trainer, frames + [by_name[n] for n in events.names]
+    return EventData(events, [by_name[n] for n in events.names], scene.events, size.width, size.height,
+                     scene.contrast_threshold)
 
 
 def train_run(scene_dir: str | Path, poses_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, *,
@@ -160,12 +187,17 @@ def train_run(scene_dir: str | Path, poses_dir: str | Path, run_dir: str | Path,
         raise InputError("device 'cuda' asked for but no CUDA GPU is available (use --device cpu)")
     if stage1 is not None and not has_stage1(cfg.method):
         raise InputError(f"--stage1 is for ours and its ablations, not {cfg.method}")
-    load_training_data(scene_dir, poses_dir, cfg)  # every input checked before RUN is touched
+    # every input is checked before RUN is touched (and before a Stage 1 trains for minutes)
+    load_training_data(scene_dir, poses_dir, cfg)
+    if is_event_method(cfg.method):
+        load_event_data(scene_dir, poses_dir, cfg)
+    if stage1 is not None:
+        check_stage1_source(Path(stage1), poses_dir, cfg)
     g_ref, extra = None, {}
     if has_stage1(cfg.method):
         resuming = prepare_run_dir(run, cfg, resume, overwrite, need_checkpoint=False)
-        s1_stop, s2_stop = split_steps(cfg, stop_at)
-        g_ref, extra = _stage1(scene_dir, poses_dir, run, cfg, resuming, s1_stop, stage1, progress, tensorboard)
+        s1_stop, s2_stop = split_steps(cfg, stop_at, reuse=stage1 is not None)
+        g_ref, extra = _stage1(scene_dir, poses_dir, run, cfg, s1_stop, stage1, progress, tensorboard, on_step)
         resuming = (run / "checkpoint.pt").is_file()
         stop_at = s2_stop
     else:
@@ -182,50 +214,67 @@ def train_run(scene_dir: str | Path, poses_dir: str | Path, run_dir: str | Path,
         prior_seconds = float(state.get("train_seconds", 0.0))
     stop = cfg.max_steps if stop_at is None else min(int(stop_at), cfg.max_steps)
     seconds = _loop(run, trainer, cfg, stop, resuming, prior_seconds, progress, tensorboard, on_step)
+    extra["poses_dir"] = str(poses_dir)
     return finish_run(run, trainer, frames, seconds, stop, extra)
 
 
-def split_steps(cfg: TrainConfig, stop_at: int | None) -> tuple[int, int | None]:
-    """(Stage 1 steps, Stage 2 stop) of ``ours``: ``stop_at`` caps the total, each stage keeps its share."""
+def split_steps(cfg: TrainConfig, stop_at: int | None, reuse: bool = False) -> tuple[int, int | None]:
+    """(Stage 1 steps, Stage 2 stop) of ``ours``: ``stop_at`` caps the total, each stage keeps its share
+    (all of it goes to Stage 2 when Stage 1 is reused)."""
     s1, s2 = cfg.stage2.stage1_steps, cfg.max_steps
     if stop_at is None:
         return s1, None
+    if reuse:
+        return s1, int(stop_at)
     n1 = min(s1, int(round(int(stop_at) * s1 / (s1 + s2))))
     return n1, max(int(stop_at) - n1, 0)
 
 
-def _stage1(scene_dir: Path, poses_dir: Path, run: Path, cfg: TrainConfig, resuming: bool, stop: int,
-            source: str | Path | None, progress: bool, tensorboard: bool) -> tuple[dict[str, Any], dict[str, Any]]:
-    """G_ref for ``ours``: RUN/stage1.ckpt, reused from ``source``'s, or trained in RUN/stage1/ (a deblurgs
-    run folder, resumed where it stopped)."""
+def check_stage1_source(src: Path, poses_dir: Path, cfg: TrainConfig) -> None:
+    """A run folder whose stage1.ckpt may serve as G_ref: finished, same poses folder and resolution."""
+    src = src.resolve()
+    for need in ("stage1.ckpt", "summary.json", "config.json"):
+        if not (src / need).is_file():
+            raise InputError(f"--stage1: no {need} (train deblurgs or ours there first, to the end)", src)
+    summ, conf = read_json(src / "summary.json"), read_json(src / "config.json")
+    if summ.get("method", "").startswith("ours"):
+        summ = {**summ, "complete": summ.get("stage1_complete", summ.get("complete"))}
+    if not summ.get("complete"):
+        raise InputError("--stage1: that run's Stage 1 did not finish (resume it first)", src)
+    if summ.get("poses_dir") not in (None, str(poses_dir)):
+        raise InputError(f"--stage1: that run trained on another poses folder ({summ['poses_dir']})", src)
+    if conf.get("max_width") != cfg.max_width:
+        raise InputError(f"--stage1: that run trained at max_width {conf.get('max_width')}, this one at {cfg.max_width}", src)
+
+
+def _stage1(scene_dir: Path, poses_dir: Path, run: Path, cfg: TrainConfig, stop: int, source: Path | None,
+            progress: bool, tensorboard: bool, on_step=None) -> tuple[dict[str, Any], dict[str, Any]]:
+    """G_ref for ``ours``: reused from ``source`` (copied to RUN/stage1.ckpt), or trained in RUN/stage1/ (a
+    deblurgs run folder, resumed where it stopped; copied to RUN/stage1.ckpt once it is complete)."""
     from asyncevgs.train.config import stage1_config
 
     dst = run / "stage1.ckpt"
     info: dict[str, Any] = {}
     if source is not None:
         src = Path(source).resolve() / "stage1.ckpt"
-        if not src.is_file():
-            raise InputError("no stage1.ckpt to reuse (train deblurgs or ours there first)", src.parent)
-        if not dst.is_file():
-            payload = ckpt.load(src)
-            ckpt.save(dst, payload)
-        info = {"stage1_source": str(src)}
-    elif not dst.is_file():
-        cfg1 = stage1_config(cfg)
-        sub = run / "stage1"
-        s = train_run(scene_dir, poses_dir, sub, cfg1, resume=(sub / "checkpoint.pt").is_file(),
-                      overwrite=not (sub / "checkpoint.pt").is_file(), stop_at=stop, progress=progress,
-                      tensorboard=tensorboard)
-        shutil.copyfile(sub / "stage1.ckpt", dst.with_suffix(".tmp"))
-        dst.with_suffix(".tmp").replace(dst)
-        info = {"stage1_source": str(sub), "stage1_steps": s["steps"], "stage1_seconds": s["train_seconds"]}
+        ckpt.save(dst, ckpt.load(src))
+        info = {"stage1_source": str(src), "stage1_complete": True}
+        path = dst
     else:
-        info = {"stage1_source": "RUN/stage1.ckpt (from an earlier try of this run)"}
-    p = ckpt.load(dst)
+        sub = run / "stage1"
+        done = dst.is_file() and (sub / "summary.json").is_file() and read_json(sub / "summary.json").get("complete")
+        if not done:
+            started = (sub / "checkpoint.pt").is_file()
+            s = train_run(scene_dir, poses_dir, sub, stage1_config(cfg), resume=started, overwrite=not started,
+                          stop_at=stop, progress=progress, tensorboard=tensorboard, on_step=on_step)
+            if s["complete"]:
+                ckpt.save(dst, ckpt.load(sub / "stage1.ckpt"))
+        s = read_json(sub / "summary.json")
+        info = {"stage1_source": "RUN/stage1", "stage1_complete": bool(s["complete"]), "stage1_steps": s["steps"],
+                "stage1_seconds": s["train_seconds"]}
+        path = dst if s["complete"] else sub / "stage1.ckpt"  # a cut Stage 1 (--max-steps) serves until resumed
+    p = ckpt.load(path)
     info.setdefault("stage1_steps", int(p.get("step", 0)))
-    sub_summary = run / "stage1" / "summary.json"
-    if source is None and sub_summary.is_file():
-        info["stage1_seconds"] = read_json(sub_summary).get("train_seconds")
     return {"params": {k: v.detach() for k, v in p["params"].items()}, "sh_degree": int(p["sh_degree"])}, info
 
 
@@ -318,7 +367,7 @@ def finish_run(run: Path, trainer, frames: list[dict], seconds: float, stop: int
     v = trainer.views
     with torch.no_grad():
         for i in np.linspace(0, len(v) - 1, min(cfg.num_train_renders, len(v))).round().astype(int):
-            img, _ = trainer.render(v.viewmats[i], v.Ks[i], v.width, v.height)
+            img, _ = trainer.render(trainer.rgb_viewmat(int(i)), v.Ks[i], v.width, v.height)
             u8 = (img[0].clamp(0, 1).cpu().numpy() * 255 + 0.5).astype(np.uint8)
             write_image(run / "renders" / f"{v.names[i].replace('/', '_')}.png", u8)
     t = trainer.timing
@@ -340,6 +389,9 @@ def finish_run(run: Path, trainer, frames: list[dict], seconds: float, stop: int
             summary["pose_delta_max"] = {"translation": float(d[:, :3].norm(dim=1).max()),
                                          "rotation6d": float(d[:, 3:].norm(dim=1).max())}
     summary.update(extra or {})
+    if "stage1_complete" in summary:  # ours: complete when both stages are
+        summary["stage2_complete"] = summary["complete"]
+        summary["complete"] = bool(summary["complete"] and summary["stage1_complete"])
     if isinstance(summary.get("stage1_seconds"), (int, float)):  # ours, Stage 1 trained in RUN/stage1
         summary["stage2_seconds"] = summary["train_seconds"]
         summary["train_seconds"] = round(summary["train_seconds"] + summary["stage1_seconds"], 2)

@@ -11,8 +11,10 @@ dict -> one optimiser step of Gaussians, deblur MLP, pose deltas (and c when lea
   (L_reg-e against G_ref, the frozen Stage 1 model, rendered at the same pose without gradient).
 - Every term is built lazily: a term with weight 0 renders nothing and has exactly zero gradient
   (``lsenerf`` = blur + evs, no G_ref, no pose refinement).
-- Densification sees the summed screen-space gradients of every render of the step that has the
-  RGB views' size (event renders of another size move Gaussians but do not vote for growth).
+- Densification sees each camera of the step as gsplat sees a batch of cameras: the RGB view's
+  renders (sub-frames and own pose) as one camera (their screen-space gradients summed, as for
+  deblurgs), each event render as another; a Gaussian's mean gradient norm is averaged over the
+  cameras that see it. Event renders of another size than the RGB views' do not vote for growth.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from asyncevgs.train import gaussians as G
 from asyncevgs.train.config import TrainConfig
 from asyncevgs.train.event_views import EventViews
 from asyncevgs.train.pose_opt import CameraOpt
-from asyncevgs.train.trainer import Trainer, view_order
+from asyncevgs.train.trainer import Trainer, merge_sub_infos, view_order
 from asyncevgs.train.views import Views
 
 
@@ -43,6 +45,19 @@ def stage2_weights(cfg: TrainConfig) -> dict[str, float]:
     if cfg.method == "lsenerf":
         w.update(struct=0.0, reg_r=0.0, reg_e=0.0)
     return w
+
+
+def stack_camera_infos(infos: list[dict[str, Any]]) -> dict[str, Any]:
+    """One strategy ``info`` for renders from C cameras of one size: means2d (with its grad) and radii
+    stacked to [C, N, 2], ``n_cameras`` 1 (each render's loss is not averaged over the C cameras)."""
+    if len(infos) == 1:
+        return infos[0]
+    merged = dict(infos[0])
+    grads = [i["means2d"].grad if i["means2d"].grad is not None else torch.zeros_like(i["means2d"]) for i in infos]
+    m2 = torch.cat([i["means2d"].detach() for i in infos])
+    m2.grad = torch.cat(grads)
+    merged.update(means2d=m2, radii=torch.cat([i["radii"] for i in infos]), n_cameras=1)
+    return merged
 
 
 def pair_order(seed: int, step: int, j: int, per_step: int, n_pairs: int) -> int:
@@ -64,7 +79,10 @@ class EventTrainer(Trainer):
         self.struct_cfg = StructureConfig(dilation=s2.struct_dilation)
         if self.weights["reg_e"] > 0 and g_ref is None:
             raise ValueError("L_reg-e has a weight but no Stage 1 model (G_ref) was given")
-        self.g_ref = g_ref  # {"params": {...}, "sh_degree": int}, frozen
+        if g_ref is not None:  # frozen, on the training device
+            g_ref = {"params": {k: v.detach().to(self.device) for k, v in g_ref["params"].items()},
+                     "sh_degree": int(g_ref["sh_degree"])}
+        self.g_ref = g_ref
         # event view -> (step drawn, viewmat drawn at, G_ref render or None until redrawn after a resume)
         self._ref_cache: dict[int, tuple[int, Tensor, Tensor | None]] = {}
         c0 = s2.contrast if s2.contrast is not None else (contrast if contrast is not None else DEFAULT_CONTRAST)
@@ -73,7 +91,7 @@ class EventTrainer(Trainer):
         self.pose_opt: CameraOpt | None = None
         self.pose_optim: torch.optim.Optimizer | None = None
         if s2.pose_opt:
-            self.pose_opt = CameraOpt(len(views) + len(events)).to(self.device)
+            self.pose_opt = CameraOpt(len(views) + len(events), self.scale).to(self.device)
             self.pose_optim = torch.optim.Adam(self.pose_opt.parameters(), lr=s2.pose_lr, weight_decay=s2.pose_reg)
 
     # ---- poses -------------------------------------------------------------------------------
@@ -128,6 +146,7 @@ class EventTrainer(Trainer):
         v, ev, w, cfg = self.views, self.events, self.weights, self.cfg
         target = v.images[idx : idx + 1].to(self.device)
         renders, infos = self.sub_frame_renders(idx, sh_degree)
+        event_infos: list[dict[str, Any]] = []  # one per event render (its own camera for densification)
         memo: dict[str, Any] = {}
 
         def own() -> Tensor:
@@ -151,7 +170,7 @@ class EventTrainer(Trainer):
                     imgs.append(img)
                     vms.append(vm)
                     if (ev.width, ev.height) == (v.width, v.height):
-                        infos.append(info)
+                        event_infos.append(info)
                 memo["ev"] = (torch.cat(imgs), torch.stack(vms), ids)
             return memo["ev"]
 
@@ -179,7 +198,13 @@ class EventTrainer(Trainer):
         total, values = weighted_total(terms, w)
         if self.c_opt is not None:
             values["contrast"] = self.contrast.detach()
-        return total, values, infos
+        self._n_rgb_infos = len(infos)
+        return total, values, [*infos, *event_infos]
+
+    def strategy_info(self, infos: list[dict[str, Any]]) -> dict[str, Any]:
+        """After backward: the RGB view's renders merged into one camera, each event render its own."""
+        n = self._n_rgb_infos
+        return stack_camera_infos([merge_sub_infos(infos[:n]), *infos[n:]])
 
     # ---- parameters and state ----------------------------------------------------------------
     def extra_params(self) -> list[Tensor]:

@@ -120,6 +120,10 @@ class Trainer:
         loss = blur_loss(renders, target, a)
         return loss, {"blur": loss}, infos
 
+    def strategy_info(self, infos: list[dict[str, Any]]) -> dict[str, Any]:
+        """The densification strategy's ``info`` for the step's renders (one camera: sub-frames merged)."""
+        return infos[0] if len(infos) == 1 else merge_sub_infos(infos)
+
     def extra_params(self) -> list[Tensor]:
         """Parameters besides the Gaussians' (deblur MLP; subclasses add poses, contrast)."""
         return list(self.mlp.parameters()) if self.mlp is not None else []
@@ -151,8 +155,8 @@ class Trainer:
         if ok:
             for opt in [*self.optimizers.values(), *self.extra_optimizers()]:
                 opt.step()
-            info = infos[0] if len(infos) == 1 else merge_sub_infos(infos)
-            self.strategy.step_post_backward(self.params, self.optimizers, self.strategy_state, step, info, packed=False)
+            self.strategy.step_post_backward(self.params, self.optimizers, self.strategy_state, step,
+                                             self.strategy_info(infos), packed=False)
         else:
             self.skipped += 1
         for opt in [*self.optimizers.values(), *self.extra_optimizers()]:

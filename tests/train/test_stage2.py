@@ -179,7 +179,7 @@ def test_ours_runs_both_stages_and_writes_refined_cameras(event_scene, tmp_path:
     given = {f["name"]: f for f in json.loads((poses_dir / "cameras.json").read_text())}
     assert {f["name"] for f in cams} == set(given) and all(f["refined"] for f in cams)
     moved = [np.abs(np.array(f["camera_from_world"]) - np.array(given[f["name"]]["camera_from_world"])).max() for f in cams]
-    assert 0 < max(moved) < 0.01  # refined, by small deltas
+    assert 0 < max(moved) < 0.05  # refined, by small deltas
     # the ablation without L_struct: same run without that term
     s2 = train_run(scene_dir, poses_dir, tmp_path / "nostruct", _cfg("ours-no-struct"), progress=False,
                    tensorboard=False, stage1=run)
@@ -222,3 +222,48 @@ def test_ours_killed_in_stage2_and_resumed_equals_uninterrupted(event_scene, tmp
     a = json.loads((tmp_path / "full" / "cameras.json").read_text())
     b = json.loads((tmp_path / "cut" / "cameras.json").read_text())
     assert a == b
+
+
+def test_ours_killed_in_stage1_and_resumed_equals_uninterrupted(event_scene, tmp_path: Path) -> None:
+    scene_dir, poses_dir = event_scene
+    cfg = _cfg("ours", max_steps=6)
+    full = train_run(scene_dir, poses_dir, tmp_path / "full", cfg, progress=False, tensorboard=False)
+
+    class Killed(Exception):
+        pass
+
+    def kill(trainer) -> None:
+        if getattr(trainer, "events", None) is None and trainer.step == 7:  # Stage 1, after its checkpoint at 5
+            raise Killed
+
+    with pytest.raises(Killed):
+        train_run(scene_dir, poses_dir, tmp_path / "cut", cfg, progress=False, tensorboard=False, on_step=kill)
+    assert not (tmp_path / "cut" / "stage1.ckpt").exists()  # an unfinished Stage 1 is not G_ref
+    res = train_run(scene_dir, poses_dir, tmp_path / "cut", cfg, resume=True, progress=False, tensorboard=False)
+    assert res["complete"] and res["stage1_steps"] == 8
+    assert _same(_params(tmp_path / "full"), _params(tmp_path / "cut"))
+
+
+def test_ours_max_steps_then_resume_finishes_both_stages(event_scene, tmp_path: Path) -> None:
+    scene_dir, poses_dir = event_scene
+    cfg = _cfg("ours", max_steps=6)
+    s = train_run(scene_dir, poses_dir, tmp_path / "r", cfg, stop_at=7, progress=False, tensorboard=False)
+    assert not s["complete"] and not s["stage1_complete"] and s["stage1_steps"] == 4 and s["steps"] == 3
+    assert not (tmp_path / "r" / "stage1.ckpt").exists()
+    s = train_run(scene_dir, poses_dir, tmp_path / "r", cfg, resume=True, progress=False, tensorboard=False)
+    assert s["complete"] and s["stage1_complete"] and s["stage1_steps"] == 8 and s["steps"] == 6
+    assert _same(ckpt.load(tmp_path / "r" / "stage1.ckpt")["params"], ckpt.load(tmp_path / "r" / "stage1" / "splats.ckpt")["params"])
+    # an unfinished run cannot serve as --stage1; a finished one can
+    cut = tmp_path / "cut"
+    train_run(scene_dir, poses_dir, cut, cfg, stop_at=3, progress=False, tensorboard=False)
+    with pytest.raises(InputError, match="did not finish|no stage1.ckpt"):
+        train_run(scene_dir, poses_dir, tmp_path / "x", cfg, stage1=cut, progress=False, tensorboard=False)
+    with pytest.raises(InputError, match="max_width"):
+        train_run(scene_dir, poses_dir, tmp_path / "y", dataclasses.replace(cfg, max_width=48), stage1=tmp_path / "r",
+                  progress=False, tensorboard=False)
+
+
+def test_ours_without_event_views_is_refused_before_stage1(toy_scene: Path, toy_poses: Path, tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="event views"):
+        train_run(toy_scene, toy_poses, tmp_path / "r", _cfg("ours"), progress=False, tensorboard=False)
+    assert not (tmp_path / "r").exists()  # nothing trained, nothing written
