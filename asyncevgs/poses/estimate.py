@@ -56,13 +56,8 @@ import numpy as np
 
 from asyncevgs.errors import InputError
 from asyncevgs.events.size import scene_sensor_size
-from asyncevgs.fileio import write_json
-from asyncevgs.poses.folder import (
-    camera_entry,
-    check_out,
-    read_e2v_frames,
-    staged_folder,
-)
+from asyncevgs.fileio import staged_folder, write_json
+from asyncevgs.poses.folder import camera_entry, check_out, read_e2v_frames
 from asyncevgs.poses.rig import RigFit, Trajectory, align_sequence, fit_rig
 from asyncevgs.poses.sfm import Map, SfmImage, Workspace, sequential_pairs
 from asyncevgs.scene import Scene, load_scene

@@ -20,13 +20,8 @@ from typing import Any
 import numpy as np
 
 from asyncevgs.errors import InputError
-from asyncevgs.fileio import write_json
-from asyncevgs.poses.folder import (
-    camera_entry,
-    check_out,
-    read_e2v_frames,
-    staged_folder,
-)
+from asyncevgs.fileio import staged_folder, write_json
+from asyncevgs.poses.folder import camera_entry, check_out, read_e2v_frames
 from asyncevgs.poses.rig import Trajectory
 from asyncevgs.scene import Scene, load_scene
 
