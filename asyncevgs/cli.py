@@ -15,6 +15,7 @@ import sys
 import tyro
 
 from asyncevgs.errors import AsyncEvGSError
+from asyncevgs.options import check_options
 
 # group name -> (module, one-line help). Keep alphabetical within the pipeline order.
 GROUPS: dict[str, tuple[str, str]] = {
@@ -83,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
             cmd = tyro.cli(subs[argv[1]], args=argv[2:], prog=f"asyncevgs {group} {argv[1]}", config=_TYRO_CONFIG)
         else:
             cmd = tyro.cli(module.COMMAND, args=argv[1:], prog=f"asyncevgs {group}", config=_TYRO_CONFIG)
+        check_options(cmd)  # sizes and counts in range before any work starts
         return int(cmd.run() or 0)
     except AsyncEvGSError as e:
         code = int(getattr(e, "exit_code", 1))  # 130: stopped on request after saving (e.g. train on Ctrl-C)

@@ -8,7 +8,6 @@ from typing import Literal
 
 import tyro
 
-from asyncevgs.errors import InputError
 
 
 @dataclass
@@ -38,10 +37,6 @@ class Eval:
     def run(self) -> int:
         from asyncevgs.evaluate.run import EvalConfig, evaluate_run
 
-        if self.refine_steps is not None and self.refine_steps < 0:
-            raise InputError(f"--refine-steps must be >= 0, got {self.refine_steps}")
-        if self.threads <= 0:
-            raise InputError(f"--threads must be positive, got {self.threads}")
         cfg = EvalConfig(threads=self.threads, seed=self.seed, device=self.device)
         if self.refine_steps is not None:
             cfg.refine_steps = self.refine_steps

@@ -46,12 +46,6 @@ class Simulate:
             raise InputError("give --out DIR (or --list)")
         if self.preset not in PRESETS:
             raise InputError(f"unknown preset {self.preset!r} (known: {', '.join(PRESETS)})")
-        if self.severity is not None and self.severity < 0:
-            raise InputError("--severity must be >= 0")
-        if not self.refine >= 0:
-            raise InputError("--refine must be >= 0 (0 = off)")
-        if not self.rgb_scale > 0 or not self.fps > 0 or not self.flow_px > 0 or (self.duration is not None and not self.duration > 0):
-            raise InputError("--rgb-scale, --fps, --flow-px and --duration must be positive")
         cfg = SimConfig.tiny() if self.preset == "tiny" else SimConfig()
         rgb, ev = cfg.rgb, cfg.event
         if self.width is not None:

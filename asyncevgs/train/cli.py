@@ -9,7 +9,6 @@ from typing import Literal
 
 import tyro
 
-from asyncevgs.errors import InputError
 
 
 @dataclass
@@ -105,10 +104,6 @@ class Train:
     def run(self) -> int:
         from asyncevgs.train.run import train_run
 
-        if self.max_steps is not None and self.max_steps <= 0:
-            raise InputError(f"--max-steps must be positive, got {self.max_steps}")
-        if self.threads <= 0:
-            raise InputError(f"--threads must be positive, got {self.threads}")
         s = train_run(self.scene, self.poses, self.out, self.config(), resume=self.resume, overwrite=self.overwrite,
                       stop_at=self.max_steps, progress=not self.no_progress, stage1=self.stage1)
         state = "done" if s["complete"] else f"stopped at step {s['steps']} of {s['max_steps']}"
