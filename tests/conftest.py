@@ -1,10 +1,12 @@
-"""Shared fixtures: paths of the real recordings in ../shared/data (read-only), and a toy scene made
+"""Shared fixtures: paths of the real recordings in ../shared/data (read-only; a test that needs them
+skips where ../shared is missing, and fails under CI=true), and a toy scene made
 of Gaussians (a scene folder with rgb/, rgb_test/, scene.json, gt/cameras.json, and its ``gt`` poses
 folder) small enough that training steps take milliseconds."""
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -33,11 +35,26 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
                 item.add_marker(skip)
 
 
+def need_shared(path: Path, what: str) -> Path:
+    """``path`` (under ../shared) where it exists; else skip the test, or fail it under ``CI=true``:
+    CI has ../shared, so a missing one there is a broken checkout, not a reason to pass."""
+    if path.is_dir():
+        return path
+    msg = f"{what} not found at {path}"
+    if os.environ.get("CI") == "true":
+        pytest.fail(f"{msg} (CI=true: tests that need ../shared fail instead of skipping)", pytrace=False)
+    pytest.skip(msg)
+
+
 @pytest.fixture(scope="session")
-def real_events_dir() -> Path:
-    if not REAL_EVENTS.is_dir():
-        pytest.skip(f"real recordings not found at {REAL_EVENTS}")
-    return REAL_EVENTS
+def shared_data() -> Path:
+    """../shared/data (read-only), for every test that needs it."""
+    return need_shared(SHARED / "data", "shared data")
+
+
+@pytest.fixture(scope="session")
+def real_events_dir(shared_data: Path) -> Path:
+    return need_shared(REAL_EVENTS, "real recordings")
 
 
 # ---- the toy Gaussian scene -------------------------------------------------------------------

@@ -38,7 +38,8 @@ def _grow(a, k, need):
 def decode_evt3_words(words, state):
     """Decode uint16 words; returns (x, y, t, p, trig_t, trig_value, trig_id, bad_index).
 
-    ``bad_index`` is the index of the first reserved-type word (decoding stops there), or -1.
+    ``bad_index`` is the index of the first reserved-type word, or of a vector word before any
+    VECT_BASE_X (decoding stops there), or -1.
     Events before the first TIME_HIGH word get time from TIME_LOW alone, as sensors start that way.
     """
     # one pass: sized for one event per word, grown in the rare case that vectors overflow it
@@ -76,6 +77,9 @@ def decode_evt3_words(words, state):
             bx = w & 0x7FF
             pol = 1 if (w >> 11) & 1 else -1
         elif typ == 0x4 or typ == 0x5:
+            if pol == 0:  # no VECT_BASE_X yet: no polarity (nor base x) to give these events
+                bad = i
+                break
             nb = 12 if typ == 0x4 else 8
             v = w & ((1 << nb) - 1)
             if k + nb > x.shape[0]:

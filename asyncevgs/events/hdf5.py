@@ -107,15 +107,20 @@ class H5Reader(EventReader):
         if k <= 0:
             return 0
         k = min(int(k), len(self._ms) - 1)
-        return int(self._ms[k])
+        i = int(self._ms[k])
+        # the index only speeds the seek up: where it points past an event at or after t_start (a
+        # damaged index or t_origin_us / t_offset), decode from the start instead of losing events
+        if not 0 <= i <= self.count or i > 0 and int(self._f["events"]["t"][i - 1]) + self._t_offset >= t_start:
+            return 0
+        return i
 
     def _iter_raw(self, t_start: int | None = None) -> Iterator[tuple[Events, Triggers]]:
         if self._f is None:
             raise InputError("reader is closed", self.path)
         ev = self._f["events"]
         dsec = self.format == "dsec-h5"
-        start = self._start_index(t_start)
         try:
+            start = self._start_index(t_start)
             for i in range(start, self.count, CHUNK):
                 j = min(i + CHUNK, self.count)
                 t = ev["t"][i:j].astype(np.int64) + self._t_offset
@@ -130,7 +135,12 @@ class H5Reader(EventReader):
 
 
 class H5Writer:
-    """Streaming writer of our HDF5 layout; use as a context manager, ``append`` sorted batches."""
+    """Streaming writer of our HDF5 layout; use as a context manager, ``append`` sorted batches.
+
+    Batches are buffered and written in whole chunks of ``CHUNK`` events (x, y, t, p of one chunk
+    after another; the last, shorter chunk on ``close``), so the file's bytes depend only on the
+    events, not on how they were split into batches.
+    """
 
     def __init__(self, path: str | Path, width: int, height: int, t_origin_us: int | None = None):
         h5py = _h5()
@@ -148,7 +158,9 @@ class H5Writer:
             k: g.create_dataset(k, shape=(0,), maxshape=(None,), dtype=dt, chunks=(CHUNK,), **comp)
             for k, dt in (("x", "u2"), ("y", "u2"), ("t", "i8"), ("p", "i1"))
         }
-        self._n = 0
+        self._n = 0  # events appended
+        self._buf: list[Events] = []  # appended but not yet written (fewer than CHUNK after each append)
+        self._written = 0
         self._origin = t_origin_us
         self._ms: list[np.ndarray] = []
         self._ms_next = 0  # next millisecond index to fill
@@ -165,9 +177,7 @@ class H5Writer:
         if self._last_t is not None and int(ev.t[0]) < self._last_t or len(ev) > 1 and int(np.diff(ev.t).min()) < 0:
             raise InputError("events must be appended in time order", self.path)
         n0, n1 = self._n, self._n + len(ev)
-        for k in "xytp":
-            self._ds[k].resize((n1,))
-            self._ds[k][n0:n1] = getattr(ev, k)
+        self._buf.append(Events(*(getattr(ev, k).copy() for k in "xytp")))  # the caller may reuse its arrays
         # ms_to_idx[k] = first index with t >= origin + 1000 k, for every k up to this batch's last ms
         last_ms = (int(ev.t[-1]) - self._origin) // 1000
         if last_ms >= self._ms_next:
@@ -176,10 +186,25 @@ class H5Writer:
             self._ms_next = last_ms + 1
         self._n = n1
         self._last_t = int(ev.t[-1])
+        if self._n - self._written >= CHUNK:
+            self._flush(final=False)
+
+    def _flush(self, final: bool) -> None:
+        """Write the buffered events in whole chunks (and, when ``final``, the shorter rest)."""
+        ev = Events.concatenate(self._buf)
+        end = len(ev) if final else len(ev) // CHUNK * CHUNK
+        for i in range(0, end, CHUNK):
+            part, n0 = ev[i : min(i + CHUNK, end)], self._written
+            for k in "xytp":
+                self._ds[k].resize((n0 + len(part),))
+                self._ds[k][n0:] = getattr(part, k)
+            self._written += len(part)
+        self._buf = [ev[end:]] if end < len(ev) else []
 
     def close(self) -> None:
         if self._f is None:
             return
+        self._flush(final=True)
         ms = np.concatenate(self._ms + [np.array([self._n], np.uint64)]) if self._n else np.zeros(0, np.uint64)
         self._f["events"].create_dataset("ms_to_idx", data=ms.astype(np.uint64))
         self._f.attrs["t_origin_us"] = int(self._origin or 0)

@@ -167,11 +167,9 @@ class RawReader(EventReader):
                     shift = 60
                 x, y, t, p, tt, tv, tid, bad = out
                 if bad >= 0:
-                    raise InputError(
-                        f"corrupt {enc} data: word of reserved type 0x{int(words[bad]) >> shift:x}",
-                        self.path,
-                        offset + bad * self._word,
-                    )
+                    typ = int(words[bad]) >> shift
+                    what = "vector word before any VECT_BASE_X" if enc == "EVT3" and typ in (4, 5) else "word of reserved type"
+                    raise InputError(f"corrupt {enc} data: {what} 0x{typ:x}", self.path, offset + bad * self._word)
                 offset += len(buf)
                 yield Events(x, y, t, p), Triggers(tt, tv, tid)
 

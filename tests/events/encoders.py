@@ -1,5 +1,5 @@
 """Independent, deliberately plain encoders used by the tests to make files in the formats that the
-package only reads (EVT 2.0, EVT 2.1 both layouts, .dat, rpg text). Written from the format
+package only reads (EVT 2.0, EVT 2.1 both layouts, .dat, rpg text, DSEC HDF5). Written from the format
 documents, not from the package's decoders."""
 
 from __future__ import annotations
@@ -75,6 +75,29 @@ def encode_rpg_text(x, y, t, p, width: int, height: int, seconds: bool = True) -
         ts = f"{ti / 1e6:.6f}" if seconds else str(int(ti))
         lines.append(f"{ts} {int(xi)} {int(yi)} {1 if pi > 0 else 0}")
     return ("\n".join(lines) + "\n").encode()
+
+
+def write_dsec(path, x, y, t, p, t_offset: int, size: tuple[int, int] | None = None):
+    """A DSEC events.h5 (its documentation's layout): ``events/{x,y,t,p}`` with ``t`` stored as
+    ``t - t_offset`` (uint32) and ``p`` 0/1, the scalar ``t_offset``, and ``ms_to_idx`` with
+    ``ms_to_idx[k]`` the index of the first event whose *stored* time is >= 1000 k. ``size``: the
+    optional ``width``/``height`` root attributes."""
+    import h5py
+
+    stored = np.asarray(t, np.int64) - t_offset
+    if len(stored) and stored[0] < 0:
+        raise ValueError("DSEC stores t - t_offset as uint32: t_offset must not exceed the first time")
+    with h5py.File(path, "w") as f:
+        g = f.create_group("events")
+        g["x"], g["y"] = np.asarray(x, np.uint16), np.asarray(y, np.uint16)
+        g["t"] = stored.astype(np.uint32)
+        g["p"] = (np.asarray(p) > 0).astype(np.uint8)
+        f["t_offset"] = np.int64(t_offset)
+        last_ms = int(stored[-1]) // 1000 if len(stored) else -1
+        f["ms_to_idx"] = np.searchsorted(stored, 1000 * np.arange(last_ms + 1), side="left").astype(np.uint64)
+        if size is not None:
+            f.attrs["width"], f.attrs["height"] = size
+    return path
 
 
 def random_events(n: int, width: int, height: int, seed: int = 0, t0: int = 1000, rate_us: float = 3.0):

@@ -10,7 +10,7 @@ import pytest
 from asyncevgs.cli import main
 from asyncevgs.events import Events, open_events
 
-from .encoders import encode_dat, encode_evt2, encode_evt21, encode_rpg_text, raw_header, random_events
+from .encoders import encode_dat, encode_evt2, encode_evt21, encode_rpg_text, random_events, raw_header, write_dsec
 
 W, H = 640, 480
 
@@ -80,20 +80,31 @@ def test_npz(tmp_path, events):
         assert (r.width, r.height) == (W, H) and np.array_equal(_canon(r.load()), _canon(events))
 
 
-def test_dsec_h5(tmp_path, events):
-    h5py = pytest.importorskip("h5py")
-    t_offset = 50_000_000
-    with h5py.File(tmp_path / "events.h5", "w") as f:
-        g = f.create_group("events")
-        g["x"], g["y"] = events.x, events.y
-        g["t"] = (events.t - t_offset + 60_000_000).astype(np.uint32)  # DSEC stores t - t_offset
-        g["p"] = (events.p > 0).astype(np.uint8)
-        f["t_offset"] = np.int64(t_offset - 60_000_000)
-        rel = events.t - events.t[0]
-        f["ms_to_idx"] = np.searchsorted(rel, np.arange(0, rel[-1] // 1000 + 1) * 1000).astype(np.uint64)
-    with open_events(tmp_path / "events.h5") as r:
+@pytest.fixture
+def dsec_file(tmp_path, events):
+    pytest.importorskip("h5py")
+    return write_dsec(tmp_path / "events.h5", events.x, events.y, events.t, events.p, t_offset=DSEC_T_OFFSET)
+
+
+DSEC_T_OFFSET = 100_000  # the fixture's first event is at 123_456 us: stored times start at 23 ms, not 0
+
+
+def test_dsec_h5(dsec_file, events):
+    with open_events(dsec_file) as r:
         assert r.format == "dsec-h5" and (r.width, r.height) == (640, 480)
         assert np.array_equal(_canon(r.load()), _canon(events))
+
+
+def test_dsec_time_slice_seeks_by_ms_to_idx_and_matches_brute_force(dsec_file, events):
+    t0, t_end = int(events.t[0]), int(events.t[-1])
+    windows = [(0, t0), (DSEC_T_OFFSET, t0 + 1), (t0, t0 + 1000), (t0 + 4_321, t0 + 4_322), (t0 + 2_999, t0 + 7_001),
+               (DSEC_T_OFFSET + 10_000, DSEC_T_OFFSET + 11_000), (t_end - 1500, t_end), (t_end, t_end + 1), (0, 10**9)]
+    with open_events(dsec_file) as r:
+        for a, b in windows:
+            want = events[(events.t >= a) & (events.t < b)]
+            got = r.time_slice(a, b)
+            assert np.array_equal(_canon(got), _canon(want)), (a, b, len(got), len(want))
+    assert sum(len(events[(events.t >= a) & (events.t < b)]) > 0 for a, b in windows[:-1]) >= 5  # not all empty
 
 
 def test_aedat4(tmp_path, events):

@@ -41,15 +41,49 @@ def _seed_files() -> dict[str, bytes]:
 SEEDS = _seed_files()
 
 
-def _decode(path: Path) -> None:
+T0, T1 = int(_EV.t[100]), int(_EV.t[200])  # a time slice inside the stream
+
+
+def _canon(ev: Events) -> np.ndarray:
+    """Events as rows sorted by (t, y, p, x): vectorised formats reorder within a timestamp."""
+    o = np.lexsort((ev.x, ev.p, ev.y, ev.t))
+    return np.stack([ev.t[o], ev.x[o].astype(np.int64), ev.y[o].astype(np.int64), ev.p[o].astype(np.int64)])
+
+
+def _decode(path: Path) -> tuple[Events, Triggers] | None:
+    """The whole stream and its triggers, decoded as the stages do; None where the reader refuses the
+    file with an InputError (any other exception fails the test). What decodes must keep the readers'
+    promises: sorted, inside the sensor, p in {-1, +1}, count chunks of the asked size, and a time
+    slice equal to the brute-force selection from the full stream."""
     try:
         with open_events(path) as r:
-            n = sum(len(c) for c in r.chunks(n=97))
-            r.triggers()
-            r.time_slice(0, 10**7)
-        assert n >= 0
+            chunks = list(r.chunks(n=97))
+            triggers = r.triggers()
+            sl = r.time_slice(T0, T1)
+            w, h = r.width, r.height
     except InputError:
-        pass
+        return None
+    ev = Events.concatenate(chunks)
+    assert all(len(c) == 97 for c in chunks[:-1]) and all(len(c) > 0 for c in chunks)
+    assert np.all(np.diff(ev.t) >= 0) and np.isin(ev.p, (-1, 1)).all()
+    if w is not None and len(ev):
+        assert int(ev.x.max()) < w and int(ev.y.max()) < h
+    assert np.array_equal(_canon(sl), _canon(ev[(ev.t >= T0) & (ev.t < T1)]))
+    return ev, triggers
+
+
+@pytest.mark.parametrize("name", sorted(SEEDS))
+def test_unmutated_seed_files_decode_fully_and_match_the_source(tmp_path, name):
+    # the mutation tests below accept an InputError as a pass: this is what keeps a reader that
+    # refuses everything (or drops events) from passing them
+    path = tmp_path / name
+    path.write_bytes(SEEDS[name])
+    got = _decode(path)
+    assert got is not None, f"the unmutated {name} was refused"
+    ev, triggers = got
+    assert np.array_equal(_canon(ev), _canon(_EV))
+    if name == "evt3.raw":
+        assert triggers.t.tolist() == [int(_EV.t[3])] and triggers.value.tolist() == [1]
 
 
 mutation = st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), min_size=1, max_size=8)

@@ -7,6 +7,7 @@ import pytest
 
 from asyncevgs.errors import InputError
 from asyncevgs.events import EventWriter, Events, Triggers, open_events, write_events
+from asyncevgs.events.hdf5 import CHUNK
 
 from .encoders import random_events
 
@@ -45,14 +46,16 @@ def test_evt3_output_readable_by_the_evt3_package(tmp_path):
     assert np.array_equal(ref.x, ev.x) and np.array_equal(ref.y, ev.y)
 
 
-@pytest.mark.parametrize("suffix", [".h5", ".raw"])
-def test_streaming_writer_equals_one_shot(tmp_path, suffix):
-    ev = Events(*random_events(30_000, 320, 240, seed=3))
+@pytest.mark.parametrize("suffix, n, batch", [(".h5", 30_000, 7_000), (".raw", 30_000, 7_000), (".h5", CHUNK + 50_000, 70_000)])
+def test_streaming_writer_equals_one_shot(tmp_path, suffix, n, batch):
+    # byte for byte, h5 included: the h5 writer buffers and writes whole chunks, so its layout depends
+    # only on the events (batches crossing a chunk boundary used to give other bytes, same content)
+    ev = Events(*random_events(n, 320, 240, seed=3))
     with EventWriter(tmp_path / f"s{suffix}", 320, 240) as w:
-        for i in range(0, len(ev), 7_000):
-            w.append(ev[i : i + 7_000])
+        for i in range(0, len(ev), batch):
+            w.append(ev[i : i + batch])
     write_events(tmp_path / f"o{suffix}", ev, 320, 240)
-    assert (tmp_path / f"s{suffix}").read_bytes() == (tmp_path / f"o{suffix}").read_bytes() or suffix == ".h5"
+    assert (tmp_path / f"s{suffix}").read_bytes() == (tmp_path / f"o{suffix}").read_bytes()
     with open_events(tmp_path / f"s{suffix}") as r:
         assert _same(r.load(), ev)
 

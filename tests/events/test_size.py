@@ -18,7 +18,7 @@ from asyncevgs.events.size import SensorSize, SensorSizeError, resolve_sensor_si
 from asyncevgs.events.stats import event_info
 from asyncevgs.scene import check_scene, load_scene
 
-from .encoders import encode_dat, encode_evt2, encode_rpg_text, random_events
+from .encoders import encode_dat, encode_evt2, encode_rpg_text, random_events, write_dsec
 
 W, H = 346, 260  # a DAVIS346: neither DSEC's 640x480 nor a Prophesee size
 
@@ -39,17 +39,9 @@ def _headerless_raw(path: Path) -> Path:
 
 
 def _dsec(path: Path, size: tuple[int, int] | None = None, w: int = 640, h: int = 480) -> Path:
-    h5py = pytest.importorskip("h5py")
+    pytest.importorskip("h5py")
     ev = _events(w, h)
-    with h5py.File(path, "w") as f:
-        g = f.create_group("events")
-        g["x"], g["y"] = ev.x, ev.y
-        g["t"] = (ev.t - ev.t[0]).astype(np.uint32)
-        g["p"] = (ev.p > 0).astype(np.uint8)
-        f["t_offset"] = np.int64(ev.t[0])
-        if size is not None:
-            f.attrs["width"], f.attrs["height"] = size
-    return path
+    return write_dsec(path, ev.x, ev.y, ev.t, ev.p, t_offset=int(ev.t[0]), size=size)
 
 
 def _meta(w: int, h: int) -> dict:
