@@ -34,7 +34,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 sys.path.insert(0, str(HERE))
-from train import cpu_isa
+from train import cpu_isa  # noqa: E402  (a sibling script: importable once HERE is on the path)
 
 
 def ensure_scene(preset: str, noise: str, seed: int) -> Path:

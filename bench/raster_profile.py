@@ -32,8 +32,8 @@ def main() -> int:
 
     from asyncevgs.render import kernels_cpu as kc
     from asyncevgs.render import rasterization
-    from asyncevgs.render.raster_ops import _consts, bin_gaussians
     from asyncevgs.render.project import project_fused
+    from asyncevgs.render.raster_ops import _consts, bin_gaussians
 
     w, h = (int(v) for v in a.size.split("x"))
     sc = random_scene(a.n, w, h, seed=0)

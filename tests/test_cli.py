@@ -5,6 +5,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from asyncevgs.cli import GROUPS, main
 
 
@@ -54,3 +56,20 @@ def test_atomic_outputs_get_normal_permissions(tmp_path):
         os.umask(umask)
     for name in ("a.json", "e.h5"):
         assert (tmp_path / name).stat().st_mode & 0o777 == 0o644
+
+
+def _help(argv: list[str], capsys) -> str:
+    with pytest.raises(SystemExit):
+        main([*argv, "--help"])
+    text = capsys.readouterr().out
+    return " ".join(text.replace("│", " ").replace("╭", " ").replace("╰", " ").split())  # tyro's boxes, wrapped lines
+
+
+def test_seed_options_that_do_nothing_say_so_in_help(capsys):
+    # commands (or backends) that draw nothing at random still take --seed (one interface); their help says so
+    for argv, says in ((["e2v", "run"], "--seed INT no randomness is used"), (["e2v", "average"], "--seed INT no randomness is used"),
+                       (["eval"], "--seed INT Unused (evaluation draws nothing at random)"), (["poses"], "unused by vggt")):
+        assert says in _help(argv, capsys), argv
+    for argv in (["simulate"], ["e2v", "train"], ["train"], ["demo"]):  # these use it
+        h = _help(argv, capsys)
+        assert "--seed INT" in h and "unused" not in h.lower() and "no randomness" not in h, argv

@@ -9,7 +9,6 @@ from typing import Literal
 import tyro
 
 
-
 @dataclass
 class Eval:
     """Score a trained run on the scene's rgb_test/ views; writes RUN/metrics.json and RUN/eval/.

@@ -39,7 +39,8 @@ class Poses:
     backend: Literal["auto", "rig", "colmap", "vggt", "gt"] = "auto"
     """auto: rig, falling back to colmap (report.json says which ran)."""
     seed: int = 0
-    """Seed of COLMAP's RANSAC and of the points' sampling fallback."""
+    """Seed of COLMAP's RANSAC and of the points' sampling fallback (rig, colmap, gt); unused by vggt
+    (its inference draws nothing at random)."""
     overwrite: bool = False
     """Replace an existing poses folder (only once the new one is complete)."""
     vggt_checkpoint: Path | None = None

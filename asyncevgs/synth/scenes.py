@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from asyncevgs.errors import InputError
-from asyncevgs.synth.raycast import Geometry, Lighting, Renderer
+from asyncevgs.synth.geometry import Geometry
+from asyncevgs.synth.raycast import Lighting, Renderer
 from asyncevgs.synth.textures import make_atlas
 
 

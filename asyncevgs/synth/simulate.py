@@ -44,7 +44,7 @@ from asyncevgs.synth.raycast import Renderer, available_cores
 from asyncevgs.synth.refine import BoundStats, bisect_samples, render_pixels
 from asyncevgs.synth.rig import ClockConfig, EventCameraConfig, RgbCameraConfig, Rig
 from asyncevgs.synth.scenes import ScenePreset, build_preset
-from asyncevgs.synth.trajectory import Shake, Sweep, StablePass, blur_extent_px, look_at
+from asyncevgs.synth.trajectory import Shake, StablePass, Sweep, blur_extent_px, look_at
 
 FORMAT_VERSION = 1
 

@@ -14,7 +14,7 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from asyncevgs.errors import InputError
-from asyncevgs.synth.raycast import TextureAtlas
+from asyncevgs.synth.geometry import TextureAtlas
 
 
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:

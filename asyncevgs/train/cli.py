@@ -10,7 +10,6 @@ from typing import Literal
 import tyro
 
 
-
 @dataclass
 class Train:
     """Train a 3DGS scene from a poses folder; writes a run folder.

@@ -9,7 +9,7 @@ from asyncevgs.cli import main
 from asyncevgs.errors import InputError
 from asyncevgs.events import Events, open_events, write_events
 
-from .encoders import encode_evt2, raw_header, random_events
+from .encoders import encode_evt2, random_events, raw_header
 
 
 def _evt3_file(tmp_path, n=2_000):

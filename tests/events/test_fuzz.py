@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from asyncevgs.errors import InputError
 from asyncevgs.events import Events, Triggers, open_events, write_events
 
-from .encoders import encode_dat, encode_evt2, encode_evt21, encode_rpg_text, raw_header, random_events
+from .encoders import encode_dat, encode_evt2, encode_evt21, encode_rpg_text, random_events, raw_header
 
 W, H = 64, 48
 _EV = Events(*random_events(300, W, H, seed=21))

@@ -218,7 +218,9 @@ def fake_vggt(monkeypatch, outputs=None, seen=None):
             for T, Kn in zip(o["extrinsic"], o["intrinsic"]):
                 fov_h, fov_w = 2 * np.arctan(images.shape[-2] / 2 / Kn[1, 1]), 2 * np.arctan(images.shape[-1] / 2 / Kn[0, 0])
                 enc.append(np.r_[T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_quat(), fov_h, fov_w])
-            f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)[None]
+            def f(a):
+                return torch.as_tensor(np.asarray(a), dtype=torch.float32)[None]
+
             return {"pose_enc": f(enc), "depth": f(o["depth"])[..., None], "depth_conf": f(o["depth_conf"]),
                     "world_points": f(np.zeros(o["depth"].shape + (3,))), "world_points_conf": f(o["depth_conf"]),
                     "images": images[None]}
