@@ -41,6 +41,7 @@ RULES: dict[str, tuple[float, bool, float | None]] = {
     "max_features": _POSITIVE,
     "n_sampled": _POSITIVE,
     "refine_steps": _NON_NEGATIVE,  # 0: no test-pose refinement
+    "event_frames": _NON_NEGATIVE,  # run: 0 means twice the RGB frames
     "seed": _NON_NEGATIVE,  # numpy's generators refuse negative seeds
     # durations, rates, scales and thresholds
     "duration": _POSITIVE,

@@ -262,10 +262,6 @@ class Run:
     """No progress bars."""
 
     def run(self) -> int:
-        if self.event_frames < 0:
-            raise InputError(f"--event-frames must be >= 0, got {self.event_frames}")
-        if self.max_steps is not None and self.max_steps <= 0:
-            raise InputError(f"--max-steps must be positive, got {self.max_steps}")
         cfg = PipelineConfig(method=self.method, preset=self.preset, pose_backend=self.pose_backend,
                              event_frames=self.event_frames, e2v_method=self.e2v_method, max_steps=self.max_steps,
                              seed=self.seed)

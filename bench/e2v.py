@@ -46,13 +46,13 @@ sys.path.insert(0, str(REPO))
 
 from asyncevgs.e2v.checkpoint import SHIPPED_CLEAN_WEIGHTS, SHIPPED_WEIGHTS, load_checkpoint  # noqa: E402
 from asyncevgs.e2v.ensemble import FlipEnsemble  # noqa: E402
+from asyncevgs.e2v.evaluate import reconstruct_hpf, reconstruct_learned, score  # noqa: E402
 from asyncevgs.e2v.fusion import FusionConfig, fuse  # noqa: E402
 from asyncevgs.e2v.gate import GateConfig, gate_events  # noqa: E402
-from asyncevgs.e2v.training.data import SequenceConfig, make_sequence  # noqa: E402
-from asyncevgs.e2v.evaluate import reconstruct_hpf, reconstruct_learned, score  # noqa: E402
 from asyncevgs.e2v.hpf import HighPassFilter  # noqa: E402
-from asyncevgs.e2v.metrics import affine_fit, ssim, to_display  # noqa: E402
 from asyncevgs.e2v.inputs import model_input_for  # noqa: E402
+from asyncevgs.e2v.metrics import affine_fit, ssim, to_display  # noqa: E402
+from asyncevgs.e2v.training.data import SequenceConfig, make_sequence  # noqa: E402
 from asyncevgs.events.base import Events  # noqa: E402
 
 RESULTS = REPO / "bench" / "results"
@@ -270,8 +270,8 @@ def real_section(weights: Path, clean_weights: Path | None) -> dict:
             gate = None
             as_run = method == "learned" and weights == SHIPPED_WEIGHTS and clean_weights == SHIPPED_CLEAN_WEIGHTS
             if method == "learned" and clean_weights is not None and not as_run:
-                from asyncevgs.events import open_events
                 from asyncevgs.e2v.gate import gate_stream
+                from asyncevgs.events import open_events
 
                 with open_events(f) as rd:
                     g = gate_stream(rd.chunks(), int(rd.width), int(rd.height))

@@ -38,8 +38,8 @@ sys.path.insert(0, str(REPO / "bench"))
 import e2v as B  # noqa: E402
 
 from asyncevgs.e2v.checkpoint import SHIPPED_WEIGHTS, load_checkpoint, save_checkpoint  # noqa: E402
-from asyncevgs.e2v.training.presets import _TRUNK, LossConfig  # noqa: E402
 from asyncevgs.e2v.training.loop import cosine_lr, optimise  # noqa: E402
+from asyncevgs.e2v.training.presets import _TRUNK, LossConfig  # noqa: E402
 
 
 @dataclass

@@ -25,8 +25,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
-from asyncevgs.e2v.training.data3d import SceneSetConfig, cached_scene, load_scene_stream, scene_noise  # noqa: E402
 from asyncevgs.e2v.gate import GateConfig, gate_events, gate_stream  # noqa: E402
+from asyncevgs.e2v.training.data3d import SceneSetConfig, cached_scene, load_scene_stream, scene_noise  # noqa: E402
 from asyncevgs.events.base import Events  # noqa: E402
 
 RESULTS = REPO / "bench" / "results"

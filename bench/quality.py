@@ -111,8 +111,8 @@ def pose_refinement(scene: Path, poses: Path, run: Path) -> dict:
 
 def run_preset(preset: str, args, rows: list[dict]) -> None:
     from asyncevgs.poses.gt import gt_event_frames
-    from asyncevgs.train.run import Interrupted
     from asyncevgs.scene import load_scene
+    from asyncevgs.train.run import Interrupted
 
     scene = ensure_scene(preset, "realistic", args.seed)
     n = 2 * len(list((scene / "rgb").glob("*.png")))

@@ -15,8 +15,8 @@ import numpy as np
 import torch
 
 from asyncevgs.e2v.hpf import HighPassFilter
-from asyncevgs.e2v.metrics import frame_scores
 from asyncevgs.e2v.inputs import model_input_for
+from asyncevgs.e2v.metrics import frame_scores
 from asyncevgs.errors import InputError
 from asyncevgs.events.base import Events
 

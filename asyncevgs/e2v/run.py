@@ -32,8 +32,8 @@ from asyncevgs.e2v.ensemble import FlipEnsemble
 from asyncevgs.e2v.fusion import FusionConfig, fuse
 from asyncevgs.e2v.gate import GateConfig, GateResult, gate_stream
 from asyncevgs.e2v.hpf import HighPassFilter
-from asyncevgs.e2v.preprocess import PreprocessConfig, preprocess_frames
 from asyncevgs.e2v.inputs import model_input_for
+from asyncevgs.e2v.preprocess import PreprocessConfig, preprocess_frames
 from asyncevgs.e2v.voxel import WindowSpec, count_for_num_frames, frame_schedule, iter_windows
 from asyncevgs.errors import InputError
 from asyncevgs.events.size import SensorSize, resolve_sensor_size, scene_sensor_size
@@ -135,8 +135,9 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
     first second once more and picks the general or the clean network; ``frames.json`` says which
     (``weights``, ``noise_gate``). The clean network's frames get a slow high-pass filter image blended
     in (``fusion.py``; ``frames.json``: ``fusion``, None when off)."""
-    from asyncevgs.events import open_events
     from tqdm import tqdm
+
+    from asyncevgs.events import open_events
 
     cfg = cfg or E2VRunConfig()
     if cfg.method not in ("learned", "hpf", "checkpoint"):

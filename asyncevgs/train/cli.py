@@ -9,6 +9,8 @@ from typing import Literal
 
 import tyro
 
+from asyncevgs.errors import InputError
+
 
 @dataclass
 class Train:
@@ -88,8 +90,6 @@ class Train:
             raise InputError(f"--{used[0].replace('_', '-')} is an ablation of ours, not of {self.method}")
         if (self.contrast is not None or self.learn_contrast) and not is_event_method(self.method):
             raise InputError(f"--contrast / --learn-contrast need an event method (lsenerf, ours), not {self.method}")
-        if self.contrast is not None and not self.contrast > 0:
-            raise InputError(f"--contrast must be positive, got {self.contrast}")
         zero = {k: 0.0 for k, on in (("reg_r", self.no_reg_r), ("struct", self.no_struct), ("reg_e", self.no_reg_e)) if on}
         s2 = dataclasses.replace(s2, weights=dataclasses.replace(s2.weights, **zero),
                                  pose_opt=s2.pose_opt and not self.no_pose_opt, learn_contrast=self.learn_contrast,

@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from asyncevgs.e2v.training import data3d
-from asyncevgs.e2v.training.data3d import SceneSetConfig, load_scene_stream, make_scene_dataset, scene_noise, scene_threshold, stream_sequences
+from asyncevgs.e2v.training.data3d import (
+    SceneSetConfig,
+    load_scene_stream,
+    make_scene_dataset,
+    scene_noise,
+    scene_threshold,
+    stream_sequences,
+)
 from asyncevgs.e2v.voxel import events_to_voxel
 from asyncevgs.errors import InputError
 

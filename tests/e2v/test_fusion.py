@@ -6,7 +6,6 @@ import json
 
 import numpy as np
 import pytest
-
 import torch
 
 from asyncevgs.e2v.fusion import FusionConfig, correlation, fuse, fusion_weights

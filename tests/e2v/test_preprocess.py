@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 import torch
 
-from asyncevgs.e2v.preprocess import PreprocessConfig, balance_affine, balance_histogram, bilateral_filter, bilateral_reference, frame_levels, preprocess_frames
+from asyncevgs.e2v.preprocess import (
+    PreprocessConfig,
+    balance_affine,
+    balance_histogram,
+    bilateral_filter,
+    bilateral_reference,
+    frame_levels,
+    preprocess_frames,
+)
 from asyncevgs.errors import InputError, ShapeError
 
 

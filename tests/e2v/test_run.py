@@ -12,9 +12,9 @@ from PIL import Image
 
 from asyncevgs.cli import main
 from asyncevgs.e2v.checkpoint import SHIPPED_WEIGHTS, save_checkpoint
-from asyncevgs.e2v.training.data import SequenceConfig, make_sequence
 from asyncevgs.e2v.models import FireNet, FireNetConfig
 from asyncevgs.e2v.run import E2VRunConfig, run_e2v
+from asyncevgs.e2v.training.data import SequenceConfig, make_sequence
 from asyncevgs.events import write_events
 from asyncevgs.fileio import write_image, write_json
 

@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 
 from asyncevgs.e2v.checkpoint import SHIPPED_CLEAN_WEIGHTS, SHIPPED_WEIGHTS, load_shipped
-from asyncevgs.e2v.training.data import SequenceConfig, make_sequence
 from asyncevgs.e2v.evaluate import reconstruct_hpf, reconstruct_learned, score
 from asyncevgs.e2v.models import FireNet
+from asyncevgs.e2v.training.data import SequenceConfig, make_sequence
 
 
 def test_shipped_weights_beat_raw_integration_under_noise() -> None:
@@ -30,10 +30,10 @@ def test_shipped_clean_network_is_picked_for_and_sharper_on_a_clean_3d_scene(tmp
     """A clean ``room`` scene (a preset neither network trained on, seed 7100, 64x36, 0.6 s): the gate
     picks the clean network, which beats the general one and the 1 Hz filter there; blending in the
     0.5 Hz filter (``fusion.py``, default weight) raises its score further."""
-    from asyncevgs.e2v.fusion import FusionConfig, fuse
     from asyncevgs.cli import main
-    from asyncevgs.e2v.training.data3d import load_scene_stream
+    from asyncevgs.e2v.fusion import FusionConfig, fuse
     from asyncevgs.e2v.gate import gate_events
+    from asyncevgs.e2v.training.data3d import load_scene_stream
 
     assert SHIPPED_CLEAN_WEIGHTS.stat().st_size < 3_000_000
     root = tmp_path / "room"

@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from asyncevgs.e2v.checkpoint import average_checkpoints, load_checkpoint
+from asyncevgs.e2v.training.presets import PRESETS
 from asyncevgs.e2v.training.soup import SOUPS, SoupRecipe
 from asyncevgs.e2v.training.train import train_soup
-from asyncevgs.e2v.training.presets import PRESETS
 from asyncevgs.errors import InputError
 
 

@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from asyncevgs.e2v.checkpoint import load_checkpoint
-from asyncevgs.e2v.training.presets import PRESETS
 from asyncevgs.e2v.training.loop import sequence_loss
+from asyncevgs.e2v.training.presets import PRESETS
 from asyncevgs.e2v.training.train import train
 
 
@@ -55,8 +55,8 @@ def test_training_on_cuda_follows_the_cpu_run(tmp_path: Path) -> None:
 
 def test_loss_decreases_on_one_batch() -> None:
     from asyncevgs.e2v.training.data import SequenceConfig, make_dataset
-    from asyncevgs.e2v.training.presets import LossConfig, TrainConfig
     from asyncevgs.e2v.training.loop import build
+    from asyncevgs.e2v.training.presets import LossConfig, TrainConfig
 
     cfg = TrainConfig(data=SequenceConfig(width=24, height=24, num_windows=4))
     vox, gt = make_dataset(range(2), cfg.data, progress=False)
@@ -141,8 +141,8 @@ def test_stage_chains_and_their_parsing(tmp_path: Path) -> None:
 def test_init_modules_take_the_trunk_only() -> None:
     import pytest
 
-    from asyncevgs.e2v.training.presets import _TRUNK
     from asyncevgs.e2v.training.loop import _load_init, build
+    from asyncevgs.e2v.training.presets import _TRUNK
     from asyncevgs.errors import InputError
 
     torch.manual_seed(0)
@@ -165,8 +165,8 @@ def test_smoke_skip_preset_chains_its_first_stage(tmp_path: Path) -> None:
 
 def test_chunk_loss_pieces_add_up_to_the_whole_sequence() -> None:
     from asyncevgs.e2v.training.data import SequenceConfig, make_dataset
-    from asyncevgs.e2v.training.presets import LossConfig, TrainConfig
     from asyncevgs.e2v.training.loop import build, chunk_loss
+    from asyncevgs.e2v.training.presets import LossConfig, TrainConfig
 
     cfg = TrainConfig(hpf_skip=True, data=SequenceConfig(width=20, height=20, num_windows=6, hpf_inputs=(1.0, 10.0)))
     vox, gt = make_dataset(range(2), cfg.data, progress=False)
@@ -195,8 +195,8 @@ def test_chunk_of_the_whole_length_is_plain_training(tmp_path: Path) -> None:
 
 
 def test_e2vid_with_hpf_inputs_trains(tmp_path: Path) -> None:
-    from asyncevgs.e2v.training.data import SequenceConfig
     from asyncevgs.e2v.models import E2VIDRecurrent
+    from asyncevgs.e2v.training.data import SequenceConfig
 
     cfg = dataclasses.replace(PRESETS["smoke"], arch="E2VIDRecurrent", base_channels=4, norm=None, data=SequenceConfig(width=32, height=32, num_windows=5, hpf_inputs=(1.0,)))
     log = train(cfg, tmp_path / "u", progress=False)

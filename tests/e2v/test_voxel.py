@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from asyncevgs.e2v.voxel import WindowSpec, count_for_num_frames, events_to_voxel, frame_schedule, iter_windows, normalize_voxel
+from asyncevgs.e2v.voxel import (
+    WindowSpec,
+    count_for_num_frames,
+    events_to_voxel,
+    frame_schedule,
+    iter_windows,
+    normalize_voxel,
+)
 from asyncevgs.errors import InputError
 from asyncevgs.events.base import Events
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from asyncevgs.e2v.models import FireNet, FireNetConfig, E2VIDConfig, E2VIDRecurrent
+from asyncevgs.e2v.models import E2VIDConfig, E2VIDRecurrent, FireNet, FireNetConfig
 from asyncevgs.e2v.training.presets import PRESETS
 from asyncevgs.e2v.training.train import train
 from asyncevgs.e2v.training.widen import channel_map, widen_firenet

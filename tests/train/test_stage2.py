@@ -227,7 +227,7 @@ def test_ours_killed_in_stage2_and_resumed_equals_uninterrupted(event_scene, tmp
 def test_ours_killed_in_stage1_and_resumed_equals_uninterrupted(event_scene, tmp_path: Path) -> None:
     scene_dir, poses_dir = event_scene
     cfg = _cfg("ours", max_steps=6)
-    full = train_run(scene_dir, poses_dir, tmp_path / "full", cfg, progress=False, tensorboard=False)
+    train_run(scene_dir, poses_dir, tmp_path / "full", cfg, progress=False, tensorboard=False)
 
     class Killed(Exception):
         pass

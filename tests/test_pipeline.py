@@ -1,0 +1,81 @@
+"""asyncevgs run on the simulator's tiny scene: every stage, skips on unchanged inputs (content, not
+timestamps), reruns downstream of a change, eval only with test views, resume of a killed training."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from asyncevgs.errors import InputError
+from asyncevgs.pipeline import PipelineConfig, run_pipeline
+
+
+def _states(summary: dict) -> dict[str, str]:
+    return {s["name"]: s["state"] for s in summary["stages"]}
+
+
+@pytest.fixture(scope="module")
+def scene_copy(event_scene, tmp_path_factory) -> Path:
+    dst = tmp_path_factory.mktemp("pipe") / "scene"
+    shutil.copytree(event_scene[0], dst)
+    return dst
+
+
+def test_run_skips_what_is_unchanged_and_reruns_downstream_of_a_change(scene_copy: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    cfg = PipelineConfig(method="3dgs", pose_backend="gt", max_steps=6)
+    s = run_pipeline(scene_copy, out, cfg, progress=False)
+    assert _states(s) == {"e2v": "ran", "poses": "ran", "train": "ran", "eval": "ran"}
+    assert json.loads((out / "metrics.json").read_text()) == json.loads((out / "train" / "metrics.json").read_text())
+    assert len(json.loads((out / "e2v" / "frames.json").read_text())["frames"]) == 2 * 6  # twice the RGB frames
+    # unchanged: everything skipped, even after a touch (timestamps are not trusted either way)
+    os.utime(scene_copy / "rgb" / "000000.png")
+    s = run_pipeline(scene_copy, out, cfg, progress=False)
+    assert set(_states(s).values()) == {"skipped"}
+    # another method: e2v and poses are reused, training and eval rerun
+    s = run_pipeline(scene_copy, out, PipelineConfig(method="deblurgs", pose_backend="gt", max_steps=6), progress=False)
+    assert _states(s) == {"e2v": "skipped", "poses": "skipped", "train": "ran", "eval": "ran"}
+    # a changed RGB frame (content): poses and everything after rerun, e2v does not
+    p = scene_copy / "rgb" / "000001.png"
+    from PIL import Image
+
+    im = Image.open(p).convert("RGB")
+    im.putpixel((0, 0), (255, 0, 0))
+    im.save(p)
+    s = run_pipeline(scene_copy, out, PipelineConfig(method="deblurgs", pose_backend="gt", max_steps=6), progress=False)
+    assert _states(s) == {"e2v": "skipped", "poses": "ran", "train": "ran", "eval": "ran"}
+
+
+def test_run_without_test_views_writes_splats_and_says_so(scene_copy: Path, tmp_path: Path) -> None:
+    bare = tmp_path / "bare"
+    shutil.copytree(scene_copy, bare, ignore=shutil.ignore_patterns("rgb_test"))
+    out = tmp_path / "run"
+    s = run_pipeline(bare, out, PipelineConfig(method="3dgs", pose_backend="gt", max_steps=4), progress=False)
+    assert s["metrics"] is None and "no rgb_test/" in s["eval_skipped"] and _states(s)["eval"] == "skipped"
+    assert (out / "train" / "splats.ckpt").is_file() and not (out / "metrics.json").exists()
+
+
+def test_killed_training_resumes_and_foreign_folders_are_refused(scene_copy: Path, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    cfg = PipelineConfig(method="3dgs", pose_backend="gt", max_steps=12)
+    run_pipeline(scene_copy, out, cfg, progress=False)
+    first = json.loads((out / "train" / "summary.json").read_text())
+    # as if killed during training: the record says running, the splats are gone, the checkpoint is there
+    rec = json.loads((out / "pipeline.json").read_text())
+    rec["stages"]["train"]["state"] = "running"
+    (out / "pipeline.json").write_text(json.dumps(rec))
+    (out / "train" / "splats.ckpt").unlink()
+    s = run_pipeline(scene_copy, out, cfg, progress=False)
+    assert _states(s)["train"] == "ran"
+    again = json.loads((out / "train" / "summary.json").read_text())
+    assert again["steps"] == first["steps"] == 12 and again["num_gaussians"] == first["num_gaussians"]
+    other = tmp_path / "other"
+    (other / "x").mkdir(parents=True)
+    with pytest.raises(InputError, match="not an 'asyncevgs run' folder"):
+        run_pipeline(scene_copy, other, cfg, progress=False)
+    with pytest.raises(InputError, match="outside the scene"):
+        run_pipeline(scene_copy, scene_copy / "out", cfg, progress=False)
