@@ -1,8 +1,10 @@
-"""``asyncevgs demo``: run every stage that exists, on the embedded default synthetic scene.
+"""``asyncevgs demo``: the whole pipeline on the embedded default synthetic scene.
 
-Stages (data flows one way): simulate a capture -> validate the scene folder -> events to frames ->
-poses (ground truth; the estimated backends are not built yet) -> train 3dgs (cpu preset) -> evaluate
-on the sharp test views. Stages not built yet are named as such, not faked.
+Stages (data flows one way): simulate a capture -> validate the scene folder -> ``asyncevgs run``
+for ``ours`` (events to frames -> estimated poses -> Stage 1 + Stage 2 -> evaluation on the sharp
+test views) -> ``3dgs`` trained on the same poses and points and evaluated the same way -> a
+table of both. ``demo.json`` lists every stage as {name, seconds, state} (state: ran, skipped,
+failed) with its one-line result, and the metrics of both methods.
 """
 
 from __future__ import annotations
@@ -13,43 +15,57 @@ from pathlib import Path
 
 from asyncevgs.errors import InputError
 
-NOT_YET = ("poses estimated from the capture (rig / colmap / vggt)", "Stage 2 (event-supervised training, 'ours')")
-
 
 @dataclass
 class Demo:
-    """Run the pipeline that exists so far on the default synthetic scene and report each stage.
+    """Run the whole pipeline on the default synthetic scene and compare ours with 3dgs.
 
-    Writes under --out: scene/ (simulated capture with ground truth), e2v/ (event frames),
-    poses/ (GT poses + points), train_3dgs/ (a run folder with metrics.json), demo.json (what ran,
-    timings, key numbers).
+    Writes under --out: scene/ (simulated capture with ground truth), ours/ (an 'asyncevgs run'
+    folder: e2v/, poses/, train/, metrics.json), 3dgs/ (a run folder on the same poses, with its
+    metrics.json) and demo.json (stages, timings, metrics). Re-running it skips the stages whose
+    inputs are unchanged.
     """
 
     out: Path = Path("outputs/demo")
-    """Output folder (replaced stage by stage)."""
+    """Output folder."""
     preset: str = "room"
-    """Synthetic scene preset (see 'asyncevgs simulate --list'); 'tiny' runs in seconds."""
+    """Synthetic scene preset (see 'asyncevgs simulate --list'); 'tiny' runs in about a minute."""
     seed: int = 0
-    """Seed of the simulated scene (same seed, same result)."""
+    """Seed of the simulated scene and of every stage (same seed, same result)."""
     max_steps: int | None = None
-    """Stop training after this many steps of the cpu preset's 1500 (a quicker, weaker demo)."""
+    """Cap on each training's steps (a quicker, weaker demo)."""
+    pose_backend: str = "auto"
+    """Pose backend: auto (rig, then colmap), rig, colmap or gt (the scene's ground truth)."""
     quiet: bool = False
     """No progress bars."""
 
     def run(self) -> int:
-        if self.max_steps is not None and self.max_steps <= 0:
-            raise InputError(f"--max-steps must be positive, got {self.max_steps}")
-        summary = run_demo(self.out, self.preset, self.seed, progress=not self.quiet, max_steps=self.max_steps)
+        if self.pose_backend not in ("auto", "rig", "colmap", "gt"):
+            raise InputError(f"--pose-backend must be auto, rig, colmap or gt, got {self.pose_backend!r}")
+        summary = run_demo(self.out, self.preset, self.seed, progress=not self.quiet, max_steps=self.max_steps,
+                           pose_backend=self.pose_backend)
         print(f"\ndemo summary written to {self.out / 'demo.json'}")
         for s in summary["stages"]:
-            took = f" ({s['seconds']:.0f} s)" if "seconds" in s else ""
-            print(f"  [{s['status']:>7}] {s['stage']}{took}: {s.get('result', '')}")
+            print(f"  [{s['state']:>7}] {s['name']} ({s['seconds']:.0f} s): {s.get('result', '')}")
+        print("\n| method | PSNR | SSIM | train s |\n|---|---|---|---|")
+        for m, r in summary["methods"].items():
+            print(f"| {m} | {r['psnr']:.2f} | {r['ssim']:.4f} | {r['train_seconds']:.0f} |")
         return 0
 
 
-def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = True, max_steps: int | None = None) -> dict:
-    """Run the available stages into ``out``; returns the summary also written to demo.json."""
+def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = True, max_steps: int | None = None,
+             pose_backend: str = "auto") -> dict:
+    """Run the pipeline into ``out``; returns the summary also written to demo.json."""
+    import dataclasses
+    import json
+
+    from asyncevgs.evaluate.run import evaluate_run
     from asyncevgs.fileio import write_json
+    from asyncevgs.pipeline import PipelineConfig, run_pipeline
+    from asyncevgs.scene import check_scene
+    from asyncevgs.synth.simulate import SimConfig, simulate
+    from asyncevgs.train.config import preset as train_preset
+    from asyncevgs.train.run import train_run
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -58,14 +74,18 @@ def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = Tr
     def stage(name: str, fn) -> object:
         t0 = time.perf_counter()
         print(f"== {name}", flush=True)
-        result = fn()
-        stages.append({"stage": name, "status": "ran", "seconds": round(time.perf_counter() - t0, 2), "result": result})
+        try:
+            result = fn()
+        except BaseException:
+            stages.append({"name": name, "state": "failed", "seconds": round(time.perf_counter() - t0, 2)})
+            write_json(out / "demo.json", {"preset": preset, "seed": seed, "stages": stages, "methods": {}})
+            raise
+        stages.append({"name": name, "state": "ran", "seconds": round(time.perf_counter() - t0, 2), "result": result})
         return result
-
-    from asyncevgs.synth.simulate import SimConfig, simulate
 
     cfg = SimConfig.tiny(seed=seed) if preset == "tiny" else SimConfig(preset=preset, seed=seed)
     scene = out / "scene"
+
     def sim_stage() -> str:
         r = simulate(cfg, scene, overwrite=True, progress=progress)
         st = r["stats"]
@@ -73,8 +93,6 @@ def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = Tr
                 f"{r['events']:,} events, {st['gt_event_frames']} GT event frames")
 
     stage("simulate", sim_stage)
-
-    from asyncevgs.scene import check_scene
 
     def check() -> str:
         rep = check_scene(scene)
@@ -88,51 +106,47 @@ def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = Tr
         return "valid: " + ", ".join(parts)
 
     stage("scene check", check)
+    pcfg = PipelineConfig(method="ours", pose_backend=pose_backend, max_steps=max_steps, seed=seed)
+    try:
+        res = run_pipeline(scene, out / "ours", pcfg, progress=progress)
+    except InputError as e:
+        # the estimated poses may fail on a scene (or give no event views to train ours on): the demo then
+        # says so and goes on with the ground truth, which a simulated scene has
+        failed = [k for k, v in json.loads((out / "ours" / "pipeline.json").read_text())["stages"].items()
+                  if v.get("state") == "failed"]
+        if pose_backend != "auto" or not (failed == ["poses"] or failed == ["train"] and "event views" in str(e)):
+            raise
+        print(f"   the estimated poses failed on this scene ({e}); the demo goes on with the gt backend", flush=True)
+        pcfg = dataclasses.replace(pcfg, pose_backend="gt")
+        res = run_pipeline(scene, out / "ours", pcfg, progress=progress)
+    for st in res["stages"]:
+        stages.append({"name": f"ours: {st['name']}" + (" (gt backend)" if st["name"] == "poses" and
+                                                          pcfg.pose_backend == "gt" else ""),
+                       "state": st["state"], "seconds": st["seconds"], "result": st.get("result", "")})
+    methods = {"ours": _scores(res["metrics"], out / "ours" / "train")}
+    base = out / "3dgs"
 
-    from asyncevgs.e2v.run import E2VRunConfig, run_e2v
+    def train_3dgs() -> str:
+        tcfg = dataclasses.replace(train_preset("cpu", "3dgs"), seed=seed)
+        r = train_run(scene, out / "ours" / "poses", base, tcfg, overwrite=True, stop_at=max_steps, progress=progress)
+        return f"{base}: {r['steps']} steps on ours' poses and points, {r['num_gaussians']:,} Gaussians"
 
-    def e2v_stage() -> str:
-        r = run_e2v(scene, out / "e2v", E2VRunConfig(progress=progress))
-        return f"{out / 'e2v'}: {r['num_frames']} frames from {r['windows']} windows, {r['frames_per_second']:.1f} windows/s"
+    stage("3dgs: train (same poses and points)", train_3dgs)
 
-    stage("events to frames (learned E2V)", e2v_stage)
+    def eval_3dgs() -> str:
+        m = evaluate_run(base, scene, progress=progress)
+        return f"PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.4f} on {len(m['views'])} sharp test views"
 
-    from asyncevgs.poses.gt import gt_poses
-
-    def poses_stage() -> str:
-        r = gt_poses(scene, out / "poses", out / "e2v", seed=seed, overwrite=True)
-        return (f"{out / 'poses'}: {r['rgb_frames']} RGB + {r['event_frames']} event views (ground truth), "
-                f"{r['points']['n_points']:,} initial points ({r['points']['method']})")
-
-    stage("poses (gt backend)", poses_stage)
-
-    import dataclasses
-
-    from asyncevgs.train.config import preset as train_preset
-    from asyncevgs.train.run import train_run
-
-    run = out / "train_3dgs"
-
-    def train_stage() -> str:
-        cfg = dataclasses.replace(train_preset("cpu", "3dgs"), seed=seed)
-        r = train_run(scene, out / "poses", run, cfg, overwrite=True, stop_at=max_steps, progress=progress)
-        return f"{run}: {r['steps']} steps, {r['num_gaussians']:,} Gaussians, {r['ms_per_step']:.0f} ms/step"
-
-    stage("train 3dgs (cpu preset)", train_stage)
-
-    from asyncevgs.evaluate.run import evaluate_run
-
-    def eval_stage() -> str:
-        m = evaluate_run(run, scene, progress=progress)
-        return (f"PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.4f} on {len(m['views'])} sharp test views "
-                f"(before test-pose refinement {m['psnr_aligned']:.2f} dB); {run / 'metrics.json'}")
-
-    stage("evaluate (novel views)", eval_stage)
-    for name in NOT_YET:
-        stages.append({"stage": name, "status": "not yet", "result": "not implemented in this build"})
-    summary = {"preset": preset, "seed": seed, "stages": stages}
+    stage("3dgs: eval", eval_3dgs)
+    methods["3dgs"] = _scores(json.loads((base / "metrics.json").read_text()), base)
+    summary = {"preset": preset, "seed": seed, "pose_backend": pcfg.pose_backend, "stages": stages, "methods": methods}
     write_json(out / "demo.json", summary)
     return summary
+
+
+def _scores(m: dict, run: Path) -> dict:
+    return {"psnr": m["psnr"], "ssim": m["ssim"], "lpips": m.get("lpips"), "psnr_aligned": m["psnr_aligned"],
+            "train_seconds": m.get("train_seconds"), "run": str(run)}
 
 
 COMMAND = Demo
