@@ -11,7 +11,9 @@ training cameras, test-pose refinement). Ablations of ``ours`` run on the first 
 
 - ``ours@gt-frames``: the simulator's sharp GT event frames in place of E2V frames (bench only:
   reads gt/, flagged ``reads_gt``), with poses estimated from them: what a perfect E2V would buy;
-- ``ours@hpf``: frames from ``e2v run --method hpf``: what the learned network buys over a filter.
+- ``ours@hpf``: frames from ``e2v run --method hpf`` with the cutoff tuned on the scene (the best
+  mean SSIM against its GT event frames over 1-40 Hz; bench only): what the learned network
+  buys over a filter.
 
 Prints per-scene and average tables (PSNR / SSIM / LPIPS or null, best in bold) and writes JSON to
 bench/results/<name>.json; each row records when it was run (``run_at``) and the CPU's ISA.
@@ -90,6 +92,43 @@ def train_and_eval(scene: Path, poses: Path, run: Path, method: str, args, stage
             "stage1_seconds": s.get("stage1_seconds"), "complete": s["complete"]}
 
 
+HPF_CUTOFFS = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0)  # Hz, the grid the hpf lever's cutoff is tuned on
+
+
+def tuned_hpf_frames(scene: Path, work: Path, n: int) -> tuple[Path, float, dict]:
+    """``e2v run --method hpf`` frames at the cutoff that scores best against the scene's GT event frames
+    (mean SSIM at the nearest GT time, GT stretched and gamma-encoded as bench GT frames are; bench only:
+    reads gt/); returns (folder, cutoff, {cutoff: mean SSIM})."""
+    import subprocess
+
+    import numpy as np
+    from PIL import Image
+    from skimage.metrics import structural_similarity
+
+    from asyncevgs.scene import load_scene
+
+    gt = sorted((c for c in load_scene(scene).gt_cameras if c["camera"] == "event"), key=lambda c: c["t_us"])
+    gt_t = np.array([c["t_us"] for c in gt])
+    scores = {}
+    for f in HPF_CUTOFFS:
+        out = work / f"hpf_{f:g}hz"
+        if not (out / "frames.json").is_file():
+            cmd = [str(Path(sys.executable).parent / "asyncevgs"), "e2v", "run", str(scene), "--out", str(out),
+                   "--num-frames", str(n), "--method", "hpf", "--hpf-cutoff-hz", str(f)]
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        vals = []
+        for fr in json.loads((out / "frames.json").read_text())["frames"]:
+            g = gt[int(np.abs(gt_t - fr["t_us"]).argmin())]
+            a = np.asarray(Image.open(scene / g["file"]), np.float64) / 65535.0
+            lo, hi = np.percentile(a, [1, 99])
+            a = np.clip((a - lo) / max(hi - lo, 1e-9), 0, 1) ** (1 / 2.2)
+            b = np.asarray(Image.open(out / fr["file"]).convert("L"), np.float64) / 255.0
+            vals.append(structural_similarity(a, b, data_range=1.0))
+        scores[f] = float(np.mean(vals))
+    best = max(scores, key=scores.get)
+    return work / f"hpf_{best:g}hz", best, scores
+
+
 def pose_refinement(scene: Path, poses: Path, run: Path) -> dict:
     """Pose errors against GT (median rotation deg / centre % per camera) of the poses folder and of
     the run's refined cameras, for the runs that refine poses (bench only: reads gt/)."""
@@ -126,15 +165,19 @@ def run_preset(preset: str, args, rows: list[dict]) -> None:
             fdir = work / "gt-frames"
             if not (fdir / "frames.json").is_file():
                 gt_event_frames(load_scene(scene), fdir, n)
+        elif kind == "hpf":
+            fdir, cutoff, hpf_scores = tuned_hpf_frames(scene, work, n)
         else:
-            fdir, _ = e2v_frames(scene, work / kind, n, "hpf" if kind == "hpf" else "learned")
-        poses = work / f"poses_{kind}_rig"
+            fdir, _ = e2v_frames(scene, work / kind, n, "learned")
+        poses = work / (f"poses_hpf_{cutoff:g}hz_rig" if kind == "hpf" else f"poses_{kind}_rig")
         backend = poses_for(scene, fdir, poses, args.seed)
         stage1 = runs / "ours" if base in ABLATIONS and (runs / "ours" / "stage1.ckpt").is_file() else None
         run = runs / method.replace("@", "_at_")
         row = {"scene": preset, "method": method, "frames": kind, "poses": backend, "reads_gt": kind == "gt-frames",
                "isa": cpu_isa(), "run_at": time.strftime("%Y-%m-%d %H:%M:%S"), "max_steps": args.max_steps,
                "stage1_reused": str(stage1) if stage1 else None}
+        if kind == "hpf":
+            row.update(hpf_cutoff_hz=cutoff, hpf_ssim_by_cutoff=hpf_scores)
         try:
             row.update(train_and_eval(scene, poses, run, base, args, stage1, work / f"counts_{kind}"))
             row.update(pose_refinement(scene, poses, run))
