@@ -94,6 +94,10 @@ class Stage2Config:
 
     weights: LossWeights = field(default_factory=LossWeights)
     stage1_steps: int = 10_000  # ours: Stage 1's (deblurgs) schedule; its preset otherwise
+    # ours: Stage 1's frames are downscaled to at most this width (0: as Stage 2). G_ref is a colour reference
+    # (the paper: "poor structural quality" but reliable colour); Gaussians are resolution-free, so a G_ref
+    # trained at a lower resolution still renders at the event views' full size
+    stage1_max_width: int = 0
     contrast: float | None = None  # c of L_evs; None: the scene's event_camera.contrast_threshold, 0.2 if unknown
     learn_contrast: bool = False  # optimise c (log-parametrised, Adam) instead of keeping it fixed
     contrast_lr: float = 1e-3  # Adam lr of log c when learnt
@@ -200,7 +204,7 @@ def stage1_config(cfg: TrainConfig) -> TrainConfig:
     if cfg.preset == "cpu":
         base = dataclasses.replace(base, strategy=_cpu_strategy(n), sh_degree_interval=max(n // 6, 1))
     return dataclasses.replace(base, max_steps=n, seed=cfg.seed, device=cfg.device, threads=cfg.threads,
-                               max_width=cfg.max_width, deblur=cfg.deblur)
+                               max_width=cfg.stage2.stage1_max_width or cfg.max_width, deblur=cfg.deblur)
 
 
 PRESETS = {"cpu": _cpu, "paper": _paper}

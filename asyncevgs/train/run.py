@@ -231,20 +231,19 @@ def split_steps(cfg: TrainConfig, stop_at: int | None, reuse: bool = False) -> t
 
 
 def check_stage1_source(src: Path, poses_dir: Path, cfg: TrainConfig) -> None:
-    """A run folder whose stage1.ckpt may serve as G_ref: finished, same poses folder and resolution."""
+    """A run folder whose stage1.ckpt may serve as G_ref: finished, on the same poses folder (its
+    resolution does not matter: Gaussians render at any size)."""
     src = src.resolve()
     for need in ("stage1.ckpt", "summary.json", "config.json"):
         if not (src / need).is_file():
             raise InputError(f"--stage1: no {need} (train deblurgs or ours there first, to the end)", src)
-    summ, conf = read_json(src / "summary.json"), read_json(src / "config.json")
+    summ = read_json(src / "summary.json")
     if summ.get("method", "").startswith("ours"):
         summ = {**summ, "complete": summ.get("stage1_complete", summ.get("complete"))}
     if not summ.get("complete"):
         raise InputError("--stage1: that run's Stage 1 did not finish (resume it first)", src)
     if summ.get("poses_dir") not in (None, str(poses_dir)):
         raise InputError(f"--stage1: that run trained on another poses folder ({summ['poses_dir']})", src)
-    if conf.get("max_width") != cfg.max_width:
-        raise InputError(f"--stage1: that run trained at max_width {conf.get('max_width')}, this one at {cfg.max_width}", src)
 
 
 def _stage1(scene_dir: Path, poses_dir: Path, run: Path, cfg: TrainConfig, stop: int, source: Path | None,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -101,6 +102,9 @@ def test_methods_and_ablations_set_their_parts() -> None:
     s1 = stage1_config(preset("cpu", "ours"))
     assert s1.method == "deblurgs" and s1.max_steps == preset("cpu", "ours").stage2.stage1_steps
     assert preset("paper", "ours").max_steps == 30_000 and stage1_config(preset("paper", "ours")).max_steps == 10_000
+    c = preset("cpu", "ours")
+    c = dataclasses.replace(c, stage2=dataclasses.replace(c.stage2, stage1_max_width=160))
+    assert stage1_config(c).max_width == 160 and c.max_width == 320
 
 
 def test_max_steps_splits_in_the_schedules_proportion() -> None:
@@ -258,9 +262,10 @@ def test_ours_max_steps_then_resume_finishes_both_stages(event_scene, tmp_path: 
     train_run(scene_dir, poses_dir, cut, cfg, stop_at=3, progress=False, tensorboard=False)
     with pytest.raises(InputError, match="did not finish|no stage1.ckpt"):
         train_run(scene_dir, poses_dir, tmp_path / "x", cfg, stage1=cut, progress=False, tensorboard=False)
-    with pytest.raises(InputError, match="max_width"):
-        train_run(scene_dir, poses_dir, tmp_path / "y", dataclasses.replace(cfg, max_width=48), stage1=tmp_path / "r",
-                  progress=False, tensorboard=False)
+    other = tmp_path / "other_poses"
+    shutil.copytree(poses_dir, other)
+    with pytest.raises(InputError, match="another poses folder"):
+        train_run(scene_dir, other, tmp_path / "y", cfg, stage1=tmp_path / "r", progress=False, tensorboard=False)
 
 
 def test_ours_without_event_views_is_refused_before_stage1(toy_scene: Path, toy_poses: Path, tmp_path: Path) -> None:
