@@ -20,6 +20,7 @@ from asyncevgs.options import check_options
 # group name -> (module, one-line help). Keep alphabetical within the pipeline order.
 GROUPS: dict[str, tuple[str, str]] = {
     "events": ("asyncevgs.events.cli", "inspect and convert raw event streams (info, convert)"),
+    "capture": ("asyncevgs.capture.cli", "a scene folder from a phone video and an event file"),
     "scene": ("asyncevgs.scene_cli", "validate a scene folder (check)"),
     "simulate": ("asyncevgs.synth.cli", "generate a synthetic blurred-RGB + event scene with ground truth"),
     "e2v": ("asyncevgs.e2v.cli", "events to grayscale frames (run, train, average)"),

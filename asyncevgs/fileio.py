@@ -85,6 +85,9 @@ def staged_folder(out: Path) -> Iterator[Path]:
     (renames on one disk), on any failure it is removed and an earlier ``out`` stays untouched."""
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp's 0700 would make the folder private to its creator
     try:
         yield tmp
         if out.exists():

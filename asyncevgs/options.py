@@ -55,6 +55,11 @@ RULES: dict[str, tuple[float, bool, float | None]] = {
     "max_extrapolate_frames": _NON_NEGATIVE,
     "guided_max_error_px": _NON_NEGATIVE,  # 0: off
     "clean_fusion": _FRACTION,
+    # capture: the video's cut (seconds after its first frame) and what it does not say
+    "fps_max": _POSITIVE,
+    "start": _NON_NEGATIVE,
+    "end": _POSITIVE,
+    "exposure_s": _POSITIVE,
 }
 
 
