@@ -28,6 +28,7 @@ GROUPS: dict[str, tuple[str, str]] = {
     "train": ("asyncevgs.train.cli", "train Gaussian splats (3dgs, deblurgs, lsenerf, ours) from a scene and its poses"),
     "eval": ("asyncevgs.evaluate.cli", "PSNR / SSIM / LPIPS of a run on the scene's sharp test views"),
     "run": ("asyncevgs.pipeline", "the whole pipeline on a scene folder: e2v -> poses -> train -> eval, resumable"),
+    "export": ("asyncevgs.export.cli", "a run as INRIA PLY, COLMAP text model, nerfstudio transforms.json or mp4 fly-through"),
     "demo": ("asyncevgs.demo", "run the pipeline that exists so far on an embedded default scene"),
 }
 

@@ -60,6 +60,7 @@ RULES: dict[str, tuple[float, bool, float | None]] = {
     "start": _NON_NEGATIVE,
     "end": _POSITIVE,
     "exposure_s": _POSITIVE,
+    "smooth": _NON_NEGATIVE,  # export mp4: 0 means through every camera
 }
 
 

@@ -138,6 +138,19 @@ def toy_poses(toy_scene: Path, tmp_path_factory: pytest.TempPathFactory) -> Path
 
 
 @pytest.fixture(scope="session")
+def trained_toy_run(toy_scene: Path, toy_poses: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished 3dgs run folder on the toy scene (SH degree 1, 60 steps), for the exporters and the viewer."""
+    from asyncevgs.train.config import StrategyConfig, TrainConfig
+    from asyncevgs.train.run import train_run
+
+    run = tmp_path_factory.mktemp("toy") / "run"
+    cfg = TrainConfig(max_steps=60, sh_degree=1, sh_degree_interval=20, checkpoint_every=10**6, num_train_renders=0,
+                      strategy=StrategyConfig(refine_start_iter=10, refine_stop_iter=50, refine_every=10, reset_every=10**6))
+    train_run(toy_scene, toy_poses, run, cfg, progress=False, tensorboard=False)
+    return run
+
+
+@pytest.fixture(scope="session")
 def toy():
     """The toy scene's helpers (tests cannot import conftest under --import-mode=importlib)."""
     from types import SimpleNamespace
