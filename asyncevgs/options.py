@@ -61,6 +61,7 @@ RULES: dict[str, tuple[float, bool, float | None]] = {
     "end": _POSITIVE,
     "exposure_s": _POSITIVE,
     "smooth": _NON_NEGATIVE,  # export mp4: 0 means through every camera
+    "port": (1, True, 65535),
 }
 
 
