@@ -7,7 +7,7 @@
       poses/         a poses folder (cameras.json, event_frames/, points.ply, report.json)
       train/         a run folder ('asyncevgs train'); eval adds metrics.json and eval/ there
       metrics.json   the same metrics as train/metrics.json (only where the scene has rgb_test/ and gt/)
-      pipeline.json  per stage: its input hash, state (ran / skipped / failed), seconds, a short result
+      pipeline.json  per stage: its input hash, state (ran / skipped / reused / failed), seconds, a short result
 
 A stage is skipped when its output is complete and the hash of its inputs is the one recorded when
 it last ran: the hash covers the content of the files it reads (SHA-256 of the RGB frames, the event
@@ -15,6 +15,13 @@ file, scene.json, gt/ for eval) and its configuration, and chains the previous s
 changed input reruns its stage and everything after it. Timestamps are not trusted. e2v and poses
 write into a temporary sibling that replaces their folder only when complete; a killed ``train``
 resumes from its last checkpoint when its inputs are unchanged.
+
+``run_pipeline(..., reuse=SIBLING)`` takes e2v/ and poses/ from another run folder (another method
+on the same scene, as ``asyncevgs bench`` does) instead of computing them, but only where SIBLING's
+pipeline.json records that stage as complete with exactly the input hash this run computes (file
+contents and options, so the same scene content and e2v / pose settings); the files are hard-linked
+(copied across disks) and the stage's state is ``reused``. ``until="poses"`` stops after the poses
+stage (bench prepares a scene's shared stages first, then trains its methods in parallel).
 """
 
 from __future__ import annotations
@@ -22,6 +29,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -35,6 +44,7 @@ from asyncevgs.fileio import staged_folder, write_json
 from asyncevgs.scene import read_json
 
 STAGES = ("e2v", "poses", "train", "eval")
+DONE = ("ran", "skipped", "reused")  # recorded states of a stage whose output was complete
 
 
 @dataclass
@@ -91,17 +101,34 @@ class Pipeline:
         self.states: list[dict[str, Any]] = []
         self.previous: dict[str, Any] = {}
 
-    def stage(self, name: str, inputs: str, complete: Callable[[], bool], fn: Callable[[], str],
-              progress: bool = True) -> str:
-        """Run ``fn`` (returns a one-line result) unless the stage is complete with these inputs."""
+    def stage(self, name: str, inputs: str, complete: Callable[[Path], bool], fn: Callable[[], str],
+              progress: bool = True, reuse: Path | None = None) -> str:
+        """Run ``fn`` (returns a one-line result) unless the stage is complete with these inputs.
+
+        ``complete(run_folder)`` says whether a run folder holds the stage's output. With ``reuse`` (a
+        sibling run folder whose record has this stage complete with the same inputs), its output folder
+        ``reuse/name`` is linked in instead of running ``fn``."""
         old = self.record.get(name, {})
-        if old.get("inputs") == inputs and old.get("state") in ("ran", "skipped") and complete():
+        if old.get("inputs") == inputs and old.get("state") in DONE and complete(self.out):
             st = {"name": name, "state": "skipped", "seconds": 0.0, "inputs": inputs, "result": old.get("result", "")}
             self.states.append(st)
             self.record[name] = {**old, "state": "skipped"}
             self._save()
             if progress:
                 print(f"== {name}: skipped (inputs unchanged, output complete)", flush=True)
+            return inputs
+        donor = _sibling_record(reuse, name, inputs, complete) if reuse is not None else None
+        if donor is not None:
+            t0 = time.perf_counter()
+            with staged_folder(self.out / name) as tmp:
+                shutil.copytree(reuse / name, tmp, dirs_exist_ok=True, copy_function=_link_or_copy)
+            result = f"reused {reuse / name} (same inputs): {donor.get('result', '')}"
+            sec = round(time.perf_counter() - t0, 2)
+            self.record[name] = {"inputs": inputs, "state": "reused", "seconds": sec, "result": result}
+            self.states.append({"name": name, "state": "reused", "seconds": sec, "inputs": inputs, "result": result})
+            self._save()
+            if progress:
+                print(f"== {name}: reused from {reuse} (same inputs)", flush=True)
             return inputs
         if progress:
             print(f"== {name}", flush=True)
@@ -126,10 +153,32 @@ class Pipeline:
         write_json(self.path, {"stages": self.record})
 
 
+def _sibling_record(sibling: Path, name: str, inputs: str, complete: Callable[[Path], bool]) -> dict | None:
+    """``sibling``'s record of stage ``name`` where it is complete with exactly ``inputs``, else None."""
+    try:
+        rec = json.loads((sibling / "pipeline.json").read_text()).get("stages", {}).get(name, {})
+    except (OSError, ValueError, AttributeError):
+        return None
+    ok = isinstance(rec, dict) and rec.get("inputs") == inputs and rec.get("state") in DONE and complete(sibling)
+    return rec if ok else None
+
+
+def _link_or_copy(src: str, dst: str) -> None:
+    """Hard-link ``src`` to ``dst`` (outputs are only ever replaced, never edited in place), else copy."""
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
 def run_pipeline(scene_dir: str | Path, out: str | Path, cfg: PipelineConfig = PipelineConfig(), *,
-                 progress: bool = True, overwrite: bool = False) -> dict[str, Any]:
+                 progress: bool = True, overwrite: bool = False, reuse: str | Path | None = None,
+                 until: Literal["poses"] | None = None) -> dict[str, Any]:
     """e2v -> poses -> train -> eval into ``out`` (layout above); returns a summary
-    ({"stages": [...], "metrics": ... or None, "eval_skipped": reason or None})."""
+    ({"stages": [...], "metrics": ... or None, "eval_skipped": reason or None}).
+
+    ``reuse``: a sibling run folder whose e2v/ and poses/ are taken where their input hashes equal
+    this run's (else they are computed as usual). ``until="poses"``: stop after the poses stage."""
     from asyncevgs.scene import load_scene
     from asyncevgs.train.config import METHODS
 
@@ -143,9 +192,12 @@ def run_pipeline(scene_dir: str | Path, out: str | Path, cfg: PipelineConfig = P
         raise InputError("exists and is not a folder", out)
     if out.is_dir() and any(out.iterdir()) and not (out / "pipeline.json").is_file() and not overwrite:
         raise InputError("exists, is not empty and is not an 'asyncevgs run' folder (pass --overwrite)", out)
+    if until not in (None, "poses"):
+        raise InputError(f"run_pipeline: until must be None or 'poses', got {until!r}")
+    sibling = None if reuse is None else Path(reuse).resolve()
+    if sibling is not None and sibling == out:
+        sibling = None  # its own stages are skipped by the usual rule
     if overwrite and out.is_dir():
-        import shutil
-
         shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
     if scene.events is None:
@@ -164,7 +216,7 @@ def run_pipeline(scene_dir: str | Path, out: str | Path, cfg: PipelineConfig = P
             r = run_e2v(scene_dir, tmp, E2VRunConfig(method=cfg.e2v_method, num_frames=n_frames, progress=progress))
         return f"{r['num_frames']} frames ({r.get('network') or r['method']}), {r['seconds']:.0f} s"
 
-    pipe.stage("e2v", h_e2v, lambda: (out / "e2v" / "frames.json").is_file(), e2v, progress)
+    pipe.stage("e2v", h_e2v, lambda d: (d / "e2v" / "frames.json").is_file(), e2v, progress, sibling)
     h_poses = _hash("poses", h_e2v, h_rgb, h_meta, cfg.pose_backend, cfg.seed,
                     tree_sha256(_gt_files(scene_dir), scene_dir) if cfg.pose_backend == "gt" else None)
 
@@ -184,7 +236,9 @@ def run_pipeline(scene_dir: str | Path, out: str | Path, cfg: PipelineConfig = P
         reg = rep["registered"]
         return f"{rep['backend']}: RGB {reg['rgb'][0]}/{reg['rgb'][1]}, event {reg['event'][0]}/{reg['event'][1]}"
 
-    pipe.stage("poses", h_poses, lambda: (out / "poses" / "points.ply").is_file(), poses, progress)
+    pipe.stage("poses", h_poses, lambda d: (d / "poses" / "points.ply").is_file(), poses, progress, sibling)
+    if until == "poses":
+        return {"stages": pipe.states, "metrics": None, "eval_skipped": "stopped after poses", "out": str(out)}
     h_train = _hash("train", h_poses, h_rgb, h_e2v, cfg.method, cfg.preset, cfg.seed, cfg.max_steps)
 
     def train() -> str:
@@ -205,7 +259,7 @@ def run_pipeline(scene_dir: str | Path, out: str | Path, cfg: PipelineConfig = P
                       progress=progress)
         return f"{cfg.method}: {s['steps']} steps, {s['num_gaussians']:,} Gaussians, {s['train_seconds']:.0f} s"
 
-    pipe.stage("train", h_train, lambda: (out / "train" / "splats.ckpt").is_file(), train, progress)
+    pipe.stage("train", h_train, lambda d: (d / "train" / "splats.ckpt").is_file(), train, progress)
     can_eval = bool(scene.rgb_test) and scene.gt_cameras is not None
     metrics, reason = None, None
     if can_eval:
@@ -218,7 +272,7 @@ def run_pipeline(scene_dir: str | Path, out: str | Path, cfg: PipelineConfig = P
             write_json(out / "metrics.json", m)
             return f"PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.4f} on {len(m['views'])} test views"
 
-        pipe.stage("eval", h_eval, lambda: (out / "metrics.json").is_file(), evaluate, progress)
+        pipe.stage("eval", h_eval, lambda d: (d / "metrics.json").is_file(), evaluate, progress)
         metrics = json.loads((out / "metrics.json").read_text())
     else:
         reason = "the scene has no rgb_test/ with gt/cameras.json: no novel-view metrics (splats and cameras written)"
