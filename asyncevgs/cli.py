@@ -30,6 +30,7 @@ GROUPS: dict[str, tuple[str, str]] = {
     "run": ("asyncevgs.pipeline", "the whole pipeline on a scene folder: e2v -> poses -> train -> eval, resumable"),
     "export": ("asyncevgs.export.cli", "a run as INRIA PLY, COLMAP text model, nerfstudio transforms.json or mp4 fly-through"),
     "view": ("asyncevgs.view", "a run in the browser (viser): splats, camera frusta, initial points, event-time slider"),
+    "bench": ("asyncevgs.bench.cli", "every method on every scene: tables (Markdown, JSON) and an HTML report"),
     "demo": ("asyncevgs.demo", "run the pipeline that exists so far on an embedded default scene"),
 }
 

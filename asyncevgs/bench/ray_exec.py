@@ -1,0 +1,41 @@
+"""A bench plan as Ray tasks (the optional ``ray`` extra; nothing else imports Ray).
+
+One task per scene prepares its shared stages (e2v, poses of every backend); one task per (scene,
+method) then trains and evaluates, started by Ray only once its scene's preparation has finished (the
+preparation's result is the task's argument), so no two tasks write the same folder. On an existing
+cluster (``address`` = ``ray://...`` or ``host:port``) every node must see the scene and bench folders
+at the same paths (a shared file system) and have asyncevgs installed; ``local`` starts a cluster on
+this machine for the call's length.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from asyncevgs.bench.jobs import Plan, prepare_scene, run_job
+from asyncevgs.errors import InputError
+
+
+def execute_ray(address: str, plan: Plan, cpus_per_task: float = 1.0) -> tuple[list[dict], list[dict]]:
+    """Run ``plan`` on the Ray cluster at ``address`` ('local': a new local one); returns what
+    :func:`asyncevgs.bench.jobs.execute_local` returns, in the plan's order."""
+    try:
+        import ray
+    except ImportError:
+        raise InputError("--ray needs Ray, an optional extra: pip install 'asyncevgs[ray]'") from None
+    owned = not ray.is_initialized()
+    if owned:
+        kw: dict[str, Any] = {"include_dashboard": False} if address == "local" else {}
+        try:
+            ray.init(address=address, log_to_driver=False, **kw)
+        except (ConnectionError, ValueError, RuntimeError) as e:
+            raise InputError(f"--ray {address}: cannot connect to a Ray cluster ({e})") from None
+    try:
+        prep_task = ray.remote(num_cpus=cpus_per_task)(prepare_scene)
+        job_task = ray.remote(num_cpus=cpus_per_task)(run_job)
+        prep_refs = {p["scene"]: prep_task.remote(p) for p in plan.preps}
+        job_refs = [job_task.remote(j, prep_refs[j["scene"]]) for j in plan.jobs]
+        return ray.get(list(prep_refs.values())), ray.get(job_refs)
+    finally:
+        if owned:
+            ray.shutdown()
