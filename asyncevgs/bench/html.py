@@ -120,7 +120,6 @@ def _figure(src: str, caption: str, plot: bool = False) -> str:
 
 def scene_section(files: Path, rel: str, scene: dict[str, Any], runs: dict[str, dict]) -> str:
     """The HTML of one scene; its images are written under ``files`` (linked as ``rel/...``)."""
-    from asyncevgs.poses.gt import gt_cameras
     from asyncevgs.scene import load_scene
     from asyncevgs.train.views import load_image
 
@@ -130,7 +129,8 @@ def scene_section(files: Path, rel: str, scene: dict[str, Any], runs: dict[str, 
     failed = [f"{m}: {r['error']}" for m, r in runs.items() if r.get("error")]
     if failed:
         parts.append("<ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in failed) + "</ul>")
-    cams = gt_cameras(load_scene(root)) if done else []
+    cams = load_scene(root).gt_cameras or []  # gt/cameras.json (simulated scenes), else nothing to compare with
+    done = done if cams else []  # no GT test view to show
     if done:
         view, factor = done[0][1]["test_views"][0], int(done[0][1].get("downscale") or 1)
         test = next(f for f in cams if f["name"] == view)
