@@ -31,7 +31,7 @@ GROUPS: dict[str, tuple[str, str]] = {
     "export": ("asyncevgs.export.cli", "a run as INRIA PLY, COLMAP text model, nerfstudio transforms.json or mp4 fly-through"),
     "view": ("asyncevgs.view", "a run in the browser (viser): splats, camera frusta, initial points, event-time slider"),
     "bench": ("asyncevgs.bench.cli", "every method on every scene: tables (Markdown, JSON) and an HTML report"),
-    "demo": ("asyncevgs.demo", "run the pipeline that exists so far on an embedded default scene"),
+    "demo": ("asyncevgs.demo", "the whole pipeline on an embedded default scene: ours against 3dgs"),
 }
 
 
