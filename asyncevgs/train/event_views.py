@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,34 +32,19 @@ from torch import Tensor
 from asyncevgs.errors import InputError
 from asyncevgs.fileio import write_json
 from asyncevgs.train.event_counts import EventCounts, build_event_counts
-from asyncevgs.train.views import downscale_factor, load_image, scale_K
+from asyncevgs.train.views import Views, downscale_factor, load_image, scale_K
 
 
 @dataclass
-class EventViews:
-    """Event views at one resolution: gray images [M,H,W,1], viewmats [M,4,4], Ks [M,3,3], times [M]."""
+class EventViews(Views):
+    """Event views at one resolution: gray images [M,H,W,1], viewmats [M,4,4], Ks [M,3,3] (as
+    :class:`Views`; ``factor`` from the sensor's resolution), and their times [M]."""
 
-    names: list[str]
-    images: Tensor
-    viewmats: Tensor
-    Ks: Tensor
-    t_us: np.ndarray  # int64, strictly increasing
-    factor: int  # downscale factor from the sensor's resolution
-    sensor: tuple[int, int]  # (width, height) of the frames in cameras.json
+    t_us: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # int64, strictly increasing
+    sensor: tuple[int, int] = (0, 0)  # (width, height) of the frames in cameras.json
     counts: EventCounts | None = None  # windows [t_us[k], t_us[k+1]) at the sensor's resolution
     weights: Tensor | None = None  # W maps [M,H,W,1] (None until :meth:`compute_weights`)
     structures: Tensor | None = None  # S of the E2V frames [M,H,W,1] (likewise)
-
-    @property
-    def width(self) -> int:
-        return int(self.images.shape[2])
-
-    @property
-    def height(self) -> int:
-        return int(self.images.shape[1])
-
-    def __len__(self) -> int:
-        return len(self.names)
 
     @property
     def num_pairs(self) -> int:
@@ -108,7 +93,7 @@ def load_event_views(frames: list[dict[str, Any]], paths: list[Path], max_width:
     Ks = np.stack([scale_K(f["K"], factor) for f in frames])
     vm = np.stack([np.asarray(f["camera_from_world"], np.float64) for f in frames])
     return EventViews([f["name"] for f in frames], torch.from_numpy(imgs), torch.from_numpy(vm).float(),
-                      torch.from_numpy(Ks).float(), t, factor, (w, h))
+                      torch.from_numpy(Ks).float(), factor, t_us=t, sensor=(w, h))
 
 
 def _file_key(path: Path) -> dict[str, Any]:
