@@ -42,8 +42,9 @@ class Demo:
     def run(self) -> int:
         if self.pose_backend not in ("auto", "rig", "colmap", "gt"):
             raise InputError(f"--pose-backend must be auto, rig, colmap or gt, got {self.pose_backend!r}")
-        summary = run_demo(self.out, self.preset, self.seed, progress=not self.quiet, max_steps=self.max_steps,
-                           pose_backend=self.pose_backend)
+        summary = run_demo(
+            self.out, self.preset, self.seed, progress=not self.quiet, max_steps=self.max_steps, pose_backend=self.pose_backend
+        )
         print(f"\ndemo summary written to {self.out / 'demo.json'}")
         for s in summary["stages"]:
             print(f"  [{s['state']:>7}] {s['name']} ({s['seconds']:.0f} s): {s.get('result', '')}")
@@ -53,8 +54,14 @@ class Demo:
         return 0
 
 
-def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = True, max_steps: int | None = None,
-             pose_backend: str = "auto") -> dict:
+def run_demo(
+    out: Path,
+    preset: str = "room",
+    seed: int = 0,
+    progress: bool = True,
+    max_steps: int | None = None,
+    pose_backend: str = "auto",
+) -> dict:
     """Run the pipeline into ``out``; returns the summary also written to demo.json."""
     import dataclasses
     import json
@@ -89,8 +96,10 @@ def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = Tr
     def sim_stage() -> str:
         r = simulate(cfg, scene, overwrite=True, progress=progress)
         st = r["stats"]
-        return (f"{scene}: {st['rgb_frames']} blurred RGB frames (mean blur {st['blur_px_mean']:.1f} px), "
-                f"{r['events']:,} events, {st['gt_event_frames']} GT event frames")
+        return (
+            f"{scene}: {st['rgb_frames']} blurred RGB frames (mean blur {st['blur_px_mean']:.1f} px), "
+            f"{r['events']:,} events, {st['gt_event_frames']} GT event frames"
+        )
 
     stage("simulate", sim_stage)
 
@@ -100,8 +109,10 @@ def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = Tr
             raise InputError("simulated scene fails validation: " + "; ".join(rep.problems), scene)
         s = rep.summary  # what check_scene found, by field (a valid scene has rgb/ and a scanned event file)
         ev, gt = s["events"], s.get("gt_cameras")
-        parts = [f"{s['rgb']['frames']} RGB + {s.get('rgb_test', {}).get('frames', 0)} sharp test frames",
-                 f"{Path(ev['path']).name} with {ev['count']:,} events ({ev['width']}x{ev['height']})"]
+        parts = [
+            f"{s['rgb']['frames']} RGB + {s.get('rgb_test', {}).get('frames', 0)} sharp test frames",
+            f"{Path(ev['path']).name} with {ev['count']:,} events ({ev['width']}x{ev['height']})",
+        ]
         parts += [f"gt/cameras.json with {gt['rgb']} RGB + {gt['event']} event cameras"] if gt else []
         return "valid: " + ", ".join(parts)
 
@@ -112,17 +123,23 @@ def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = Tr
     except InputError as e:
         # the estimated poses may fail on a scene (or give no event views to train ours on): the demo then
         # says so and goes on with the ground truth, which a simulated scene has
-        failed = [k for k, v in json.loads((out / "ours" / "pipeline.json").read_text())["stages"].items()
-                  if v.get("state") == "failed"]
+        failed = [
+            k for k, v in json.loads((out / "ours" / "pipeline.json").read_text())["stages"].items() if v.get("state") == "failed"
+        ]
         if pose_backend != "auto" or not (failed == ["poses"] or failed == ["train"] and "event views" in str(e)):
             raise
         print(f"   the estimated poses failed on this scene ({e}); the demo goes on with the gt backend", flush=True)
         pcfg = dataclasses.replace(pcfg, pose_backend="gt")
         res = run_pipeline(scene, out / "ours", pcfg, progress=progress)
     for st in res["stages"]:
-        stages.append({"name": f"ours: {st['name']}" + (" (gt backend)" if st["name"] == "poses" and
-                                                          pcfg.pose_backend == "gt" else ""),
-                       "state": st["state"], "seconds": st["seconds"], "result": st.get("result", "")})
+        stages.append(
+            {
+                "name": f"ours: {st['name']}" + (" (gt backend)" if st["name"] == "poses" and pcfg.pose_backend == "gt" else ""),
+                "state": st["state"],
+                "seconds": st["seconds"],
+                "result": st.get("result", ""),
+            }
+        )
     methods = {"ours": _scores(res["metrics"], out / "ours" / "train")}
     base = out / "3dgs"
 
@@ -145,8 +162,14 @@ def run_demo(out: Path, preset: str = "room", seed: int = 0, progress: bool = Tr
 
 
 def _scores(m: dict, run: Path) -> dict:
-    return {"psnr": m["psnr"], "ssim": m["ssim"], "lpips": m.get("lpips"), "psnr_aligned": m["psnr_aligned"],
-            "train_seconds": m.get("train_seconds"), "run": str(run)}
+    return {
+        "psnr": m["psnr"],
+        "ssim": m["ssim"],
+        "lpips": m.get("lpips"),
+        "psnr_aligned": m["psnr_aligned"],
+        "train_seconds": m.get("train_seconds"),
+        "run": str(run),
+    }
 
 
 COMMAND = Demo

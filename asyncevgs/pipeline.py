@@ -101,8 +101,15 @@ class Pipeline:
         self.states: list[dict[str, Any]] = []
         self.previous: dict[str, Any] = {}
 
-    def stage(self, name: str, inputs: str, complete: Callable[[Path], bool], fn: Callable[[], str],
-              progress: bool = True, reuse: Path | None = None) -> str:
+    def stage(
+        self,
+        name: str,
+        inputs: str,
+        complete: Callable[[Path], bool],
+        fn: Callable[[], str],
+        progress: bool = True,
+        reuse: Path | None = None,
+    ) -> str:
         """Run ``fn`` (returns a one-line result) unless the stage is complete with these inputs.
 
         ``complete(run_folder)`` says whether a run folder holds the stage's output. With ``reuse`` (a
@@ -171,9 +178,16 @@ def _link_or_copy(src: str, dst: str) -> None:
         shutil.copy2(src, dst)
 
 
-def run_pipeline(scene_dir: str | Path, out: str | Path, cfg: PipelineConfig = PipelineConfig(), *,
-                 progress: bool = True, overwrite: bool = False, reuse: str | Path | None = None,
-                 until: Literal["poses"] | None = None) -> dict[str, Any]:
+def run_pipeline(
+    scene_dir: str | Path,
+    out: str | Path,
+    cfg: PipelineConfig = PipelineConfig(),
+    *,
+    progress: bool = True,
+    overwrite: bool = False,
+    reuse: str | Path | None = None,
+    until: Literal["poses"] | None = None,
+) -> dict[str, Any]:
     """e2v -> poses -> train -> eval into ``out`` (layout above); returns a summary
     ({"stages": [...], "metrics": ... or None, "eval_skipped": reason or None}).
 
@@ -217,8 +231,15 @@ def run_pipeline(scene_dir: str | Path, out: str | Path, cfg: PipelineConfig = P
         return f"{r['num_frames']} frames ({r.get('network') or r['method']}), {r['seconds']:.0f} s"
 
     pipe.stage("e2v", h_e2v, lambda d: (d / "e2v" / "frames.json").is_file(), e2v, progress, sibling)
-    h_poses = _hash("poses", h_e2v, h_rgb, h_meta, cfg.pose_backend, cfg.seed,
-                    tree_sha256(_gt_files(scene_dir), scene_dir) if cfg.pose_backend == "gt" else None)
+    h_poses = _hash(
+        "poses",
+        h_e2v,
+        h_rgb,
+        h_meta,
+        cfg.pose_backend,
+        cfg.seed,
+        tree_sha256(_gt_files(scene_dir), scene_dir) if cfg.pose_backend == "gt" else None,
+    )
 
     def poses() -> str:
         if cfg.pose_backend == "gt":
@@ -255,8 +276,9 @@ def run_pipeline(scene_dir: str | Path, out: str | Path, cfg: PipelineConfig = P
             from asyncevgs.train.config import from_json
 
             resume = (run / "config.json").is_file() and from_json(read_json(run / "config.json")) == tcfg
-        s = train_run(scene_dir, out / "poses", run, tcfg, resume=resume, overwrite=not resume, stop_at=cfg.max_steps,
-                      progress=progress)
+        s = train_run(
+            scene_dir, out / "poses", run, tcfg, resume=resume, overwrite=not resume, stop_at=cfg.max_steps, progress=progress
+        )
         return f"{cfg.method}: {s['steps']} steps, {s['num_gaussians']:,} Gaussians, {s['train_seconds']:.0f} s"
 
     pipe.stage("train", h_train, lambda d: (d / "train" / "splats.ckpt").is_file(), train, progress)
@@ -295,8 +317,9 @@ class Run:
     """The scene folder (rgb/, events.<ext>, scene.json; rgb_test/ and gt/ for metrics)."""
     out: Path
     """The output folder."""
-    method: Literal["3dgs", "deblurgs", "lsenerf", "ours", "ours-no-pose-opt", "ours-no-reg-r", "ours-no-struct",
-                    "ours-no-reg-e"] = "ours"
+    method: Literal[
+        "3dgs", "deblurgs", "lsenerf", "ours", "ours-no-pose-opt", "ours-no-reg-r", "ours-no-struct", "ours-no-reg-e"
+    ] = "ours"
     """Training method (see 'asyncevgs train --help')."""
     preset: Literal["cpu", "paper"] = "cpu"
     """Training preset: cpu (2 cores, up to 320 px wide) or paper (full resolution, CUDA)."""
@@ -316,9 +339,15 @@ class Run:
     """No progress bars."""
 
     def run(self) -> int:
-        cfg = PipelineConfig(method=self.method, preset=self.preset, pose_backend=self.pose_backend,
-                             event_frames=self.event_frames, e2v_method=self.e2v_method, max_steps=self.max_steps,
-                             seed=self.seed)
+        cfg = PipelineConfig(
+            method=self.method,
+            preset=self.preset,
+            pose_backend=self.pose_backend,
+            event_frames=self.event_frames,
+            e2v_method=self.e2v_method,
+            max_steps=self.max_steps,
+            seed=self.seed,
+        )
         s = run_pipeline(self.scene, self.out, cfg, progress=not self.quiet, overwrite=self.overwrite)
         print(f"\nasyncevgs run: {self.out}")
         for st in s["stages"]:
@@ -326,8 +355,7 @@ class Run:
         m = s["metrics"]
         if m is not None:
             lp = "null" if m.get("lpips") is None else f"{m['lpips']:.4f}"
-            print(f"  {self.method}: PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.4f}, LPIPS {lp} "
-                  f"({self.out / 'metrics.json'})")
+            print(f"  {self.method}: PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.4f}, LPIPS {lp} ({self.out / 'metrics.json'})")
         else:
             print(f"  {s['eval_skipped']}")
         return 0

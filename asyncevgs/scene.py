@@ -147,7 +147,7 @@ def validate_cameras(frames: list[Any], root: Path, where: str = "cameras.json")
             names.add(name)
         cam = f.get("camera")
         if cam not in ("rgb", "event"):
-            problems.append(f"{tag}: 'camera' must be \"rgb\" or \"event\", got {cam!r}")
+            problems.append(f'{tag}: \'camera\' must be "rgb" or "event", got {cam!r}')
         for k in ("width", "height"):
             v = f.get(k)
             if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
@@ -342,7 +342,9 @@ def _check_events(ev: Path, meta: dict[str, Any], root: Path, scan_events: bool,
 
     ec = meta.get("event_camera")
     # a malformed event_camera size is reported with scene.json's other problems, not again here
-    valid = isinstance(ec, dict) and all(isinstance(ec.get(k), int) and not isinstance(ec.get(k), bool) and ec[k] > 0 for k in ("width", "height"))
+    valid = isinstance(ec, dict) and all(
+        isinstance(ec.get(k), int) and not isinstance(ec.get(k), bool) and ec[k] > 0 for k in ("width", "height")
+    )
     scene_meta: dict[str, Any] | None = {"event_camera": ec} if valid else None
 
     def look(m: dict[str, Any] | None) -> tuple[Any, SensorSize | None]:
@@ -362,11 +364,15 @@ def _check_events(ev: Path, meta: dict[str, Any], root: Path, scan_events: bool,
         if size is None:
             problem(f"{ev.name}: sensor size unknown: the file does not state it; {HOW_TO_STATE}")
         elif size.source == "assumed":
-            L.append(f"{ev.name}: sensor size {size} assumed (the format's default); state it as event_camera.width/height in scene.json")
+            L.append(
+                f"{ev.name}: sensor size {size} assumed (the format's default); state it as event_camera.width/height in scene.json"
+            )
         shown = "unknown size" if size is None else f"{size} ({size.source})"
         if info is not None:
             rep.summary["events"] = info.to_json()
-            L.append(f"{ev.name}: {info.format}, {shown}, {info.count:,} events, {info.t_min_us}..{info.t_max_us} us, {info.n_triggers} triggers")
+            L.append(
+                f"{ev.name}: {info.format}, {shown}, {info.count:,} events, {info.t_min_us}..{info.t_max_us} us, {info.n_triggers} triggers"
+            )
             if info.count == 0:
                 P.append(f"{ev.name}: holds no events")
         else:

@@ -28,7 +28,12 @@ class Check:
 
         rep = check_scene(self.dir, scan_events=not self.no_scan)
         if self.json:
-            print(json.dumps({"root": rep.root, "ok": rep.ok, "listing": rep.listing, "problems": rep.problems, "summary": rep.summary}, indent=2))
+            print(
+                json.dumps(
+                    {"root": rep.root, "ok": rep.ok, "listing": rep.listing, "problems": rep.problems, "summary": rep.summary},
+                    indent=2,
+                )
+            )
         else:
             print(f"scene {rep.root}")
             for line in rep.listing:

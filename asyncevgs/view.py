@@ -133,9 +133,7 @@ def build_scene(server: Any, data: ViewData) -> dict[str, Any]:
     """Add the data's nodes and controls to a viser server; returns the handles by name."""
     h: dict[str, Any] = {}
     if len(data.centers):
-        h["splats"] = server.scene.add_gaussian_splats(
-            "/splats", data.centers, data.covariances, data.rgbs, data.opacities
-        )
+        h["splats"] = server.scene.add_gaussian_splats("/splats", data.centers, data.covariances, data.rgbs, data.opacities)
     if data.points is not None and len(data.points[0]):
         h["points"] = server.scene.add_point_cloud(
             "/initial_points", data.points[0], data.points[1], point_size=0.004 * data.scale, visible=False

@@ -60,7 +60,14 @@ CUTOFFS_HZ = (0.0, 0.1, 0.3, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
 PRESETS_3D = ("room", "desk", "street", "shelf")
 SEED_3D = 7000  # first held-out 3D scene seed
 # issue 4's goals per report section: learned SSIM >= tuned hpf + this
-GOALS = {"synth_clean": 0.05, "synth_realistic": 0.10, "scenes_clean": 0.05, "scenes_realistic": 0.10, "scenes3d_clean": 0.05, "scenes3d_realistic": 0.10}
+GOALS = {
+    "synth_clean": 0.05,
+    "synth_realistic": 0.10,
+    "scenes_clean": 0.05,
+    "scenes_realistic": 0.10,
+    "scenes3d_clean": 0.05,
+    "scenes3d_realistic": 0.10,
+}
 
 
 @dataclass
@@ -70,7 +77,9 @@ class Args:
     clean_weights: Path = SHIPPED_CLEAN_WEIGHTS  # the clean network that the noise gate picks for clean streams
     gate: bool = True  # learned = the gated pair (as ``e2v run --method learned``); --no-gate: --weights alone
     clean_flips: bool = True  # the clean network as a 4-way mirror ensemble (as ``e2v run``)
-    clean_fusion: float = FusionConfig.weight  # largest share of the 0.5 Hz filter image blended into the clean network's frames (as ``e2v run``); 0: none
+    clean_fusion: float = (
+        FusionConfig.weight
+    )  # largest share of the 0.5 Hz filter image blended into the clean network's frames (as ``e2v run``); 0: none
     seed: int = 0  # first held-out sequence / scene seed
     threads: int = 2  # torch threads
     skip: int = 2  # frames left out of the scores at the start of each sequence
@@ -102,7 +111,9 @@ def oracle_scores(streams: list[dict], skip: int) -> dict:
     """Mean SSIM / MSE of the exact-log hpf oracle per cutoff, and the best one (run at the GT frames: the 3D
     sets' 100 Hz, the generator's window ends)."""
     rows = {str(c): [score(exact_log_hpf(s["gt"], s["times"], c), s["gt"], skip) for s in streams] for c in ORACLE_CUTOFFS_HZ}
-    sweep = {c: {"ssim": float(np.mean([r["ssim"] for r in v])), "mse": float(np.mean([r["mse"] for r in v]))} for c, v in rows.items()}
+    sweep = {
+        c: {"ssim": float(np.mean([r["ssim"] for r in v])), "mse": float(np.mean([r["mse"] for r in v]))} for c, v in rows.items()
+    }
     best = max(sweep, key=lambda c: sweep[c]["ssim"])
     return {"sweep": sweep, "best_cutoff_hz": float(best), "best": sweep[best]}
 
@@ -145,7 +156,15 @@ def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int, ext
     filter at the stream's threshold, as ``e2v run`` on a scene folder); the unblended score is kept too."""
     skips = (skip, *extra_skips)
     cutoffs = CUTOFFS_HZ if baselines else ()
-    rows: dict = {sk: {"learned": [], "hpf": {str(c): [] for c in cutoffs}, "struct_learned": [], "struct_hpf": {str(c): [] for c in cutoffs}} for sk in skips}
+    rows: dict = {
+        sk: {
+            "learned": [],
+            "hpf": {str(c): [] for c in cutoffs},
+            "struct_learned": [],
+            "struct_hpf": {str(c): [] for c in cutoffs},
+        }
+        for sk in skips
+    }
     gate_rows = []
     for s in streams:
         net = model
@@ -154,7 +173,9 @@ def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int, ext
             row = {"stream": s.get("name", str(len(gate_rows))), "spread_ratio": g.spread_ratio, "choice": g.choice}
             if g.choice == "clean":
                 net = clean_model
-                row["general_ssim"] = score(reconstruct_learned(model, s["events"], s["width"], s["height"], s["times"], s["n_per"]), s["gt"], skip)["ssim"]
+                row["general_ssim"] = score(
+                    reconstruct_learned(model, s["events"], s["width"], s["height"], s["times"], s["n_per"]), s["gt"], skip
+                )["ssim"]
             gate_rows.append(row)
         out = reconstruct_learned(net, s["events"], s["width"], s["height"], s["times"], s["n_per"])
         if net is clean_model and fusion is not None and fusion.weight > 0:
@@ -170,7 +191,11 @@ def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int, ext
                 res["struct_hpf"][str(c)].append(structure_ssim(o, s["gt"], sk))
 
     def mean(rows: list[dict]) -> dict:
-        return {"ssim": float(np.mean([r["ssim"] for r in rows])), "mse": float(np.mean([r["mse"] for r in rows])), "n": len(rows)}
+        return {
+            "ssim": float(np.mean([r["ssim"] for r in rows])),
+            "mse": float(np.mean([r["mse"] for r in rows])),
+            "n": len(rows),
+        }
 
     def summary(res: dict, sk: int) -> dict:
         out = {"skip_frames": sk, "learned": mean(res["learned"]), "learned_per_stream_ssim": [r["ssim"] for r in res["learned"]]}
@@ -186,7 +211,11 @@ def evaluate_streams(streams: list[dict], model: torch.nn.Module, skip: int, ext
             "hpf_best_cutoff_hz": float(best),
             "hpf_tuned": hpf[best],
             "raw_integration": hpf["0.0"],
-            "structure_ssim": {"learned": float(np.mean(res["struct_learned"])), "hpf_tuned": float(np.mean(res["struct_hpf"][best])), "raw_integration": float(np.mean(res["struct_hpf"]["0.0"]))},
+            "structure_ssim": {
+                "learned": float(np.mean(res["struct_learned"])),
+                "hpf_tuned": float(np.mean(res["struct_hpf"][best])),
+                "raw_integration": float(np.mean(res["struct_hpf"]["0.0"])),
+            },
         }
 
     out = summary(rows[skip], skip)
@@ -280,19 +309,31 @@ def real_section(weights: Path, clean_weights: Path | None) -> dict:
             if as_run:
                 cfg = E2VRunConfig(method="learned", num_frames=12, progress=False)
             else:
-                cfg = E2VRunConfig(method="checkpoint" if method == "learned" else "hpf", checkpoint=ckpt if method == "learned" else None, num_frames=12, progress=False)
+                cfg = E2VRunConfig(
+                    method="checkpoint" if method == "learned" else "hpf",
+                    checkpoint=ckpt if method == "learned" else None,
+                    num_frames=12,
+                    progress=False,
+                )
             s = run_e2v(f, out, cfg)
             meta = json.loads((out / "frames.json").read_text())
             if as_run:
                 g = meta["noise_gate"] or {}
-                gate = {"spread_ratio": g.get("spread_ratio"), "choice": s["network"], "ensemble": meta["ensemble"], "fusion": meta["fusion"]}
+                gate = {
+                    "spread_ratio": g.get("spread_ratio"),
+                    "choice": s["network"],
+                    "ensemble": meta["ensemble"],
+                    "fusion": meta["fusion"],
+                }
             imgs = [np.array(Image.open(out / e["file"])) for e in meta["frames"]]
             st = np.array([im.std() for im in imgs])
             sat = np.array([((im <= 1) | (im >= 254)).mean() for im in imgs])
             rows[f"{f.stem}/{method}"] = {"frames": len(imgs), "fps": s["frames_per_second"], "nan": bool(any(not np.isfinite(im).all() for im in imgs)),
                                           "min_std": float(st.min()), "max_saturated_frac": float(sat.max()), "constant_frames": int((st < 2).sum()), "gate": gate}  # fmt: skip
             pick = [imgs[i] for i in np.linspace(0, len(imgs) - 1, 4).round().astype(int)]
-            tiles.append(np.concatenate([np.array(Image.fromarray(p).resize((320, int(320 * p.shape[0] / p.shape[1])))) for p in pick], 1))
+            tiles.append(
+                np.concatenate([np.array(Image.fromarray(p).resize((320, int(320 * p.shape[0] / p.shape[1])))) for p in pick], 1)
+            )
     hmax = max(t.shape[0] for t in tiles)
     sheet = np.concatenate([np.pad(t, ((0, hmax - t.shape[0] + 4), (0, 0)), constant_values=255) for t in tiles], 0)
     Image.fromarray(sheet).save(RESULTS / "e2v_real_contact.png")
@@ -317,7 +358,15 @@ def speed_section(model: torch.nn.Module, threads: int, clean_model: torch.nn.Mo
     res = {}
     for W, H, reps in ((320, 180, 8), (1280, 720, 3)):
         n = int(0.35 * W * H)
-        wins = [Events(rng.integers(0, W, n), rng.integers(0, H, n), np.sort(rng.integers(0, 30_000, n)) + 30_000 * k, rng.choice([-1, 1], n)) for k in range(reps + 1)]
+        wins = [
+            Events(
+                rng.integers(0, W, n),
+                rng.integers(0, H, n),
+                np.sort(rng.integers(0, 30_000, n)) + 30_000 * k,
+                rng.choice([-1, 1], n),
+            )
+            for k in range(reps + 1)
+        ]
         learned = _network_fps(model, wins, W, H)
         clean = _network_fps(clean_model, wins, W, H) if clean_model is not None else None
         f = HighPassFilter(W, H, 5.0, 0.2)
@@ -327,7 +376,13 @@ def speed_section(model: torch.nn.Module, threads: int, clean_model: torch.nn.Mo
             f.update(w)
             f.display(int(w.t[-1]))
         hpf = reps / (time.perf_counter() - t)
-        res[f"{W}x{H}"] = {"learned_fps": learned, "learned_clean_fps": clean, "hpf_fps": hpf, "events_per_window": n, "threads": threads}
+        res[f"{W}x{H}"] = {
+            "learned_fps": learned,
+            "learned_clean_fps": clean,
+            "hpf_fps": hpf,
+            "events_per_window": n,
+            "threads": threads,
+        }
     return res
 
 
@@ -347,7 +402,11 @@ def main(args: Args) -> int:
     sections = set(args.sections.split(","))
     n_seq = 3 if args.quick else args.sequences
     n_scene = 1 if args.quick else args.scenes
-    report: dict = {"weights": str(args.weights), "clean_weights": str(args.clean_weights) if args.gate else None, "args": {k: str(v) for k, v in vars(args).items()}}
+    report: dict = {
+        "weights": str(args.weights),
+        "clean_weights": str(args.clean_weights) if args.gate else None,
+        "args": {k: str(v) for k, v in vars(args).items()},
+    }
     t0 = time.time()
     for noise in ("clean", "realistic"):
         if "synth" in sections:
@@ -361,10 +420,13 @@ def main(args: Args) -> int:
             report[f"scenes_{noise}"]["oracle_exact_log_hpf"] = oracle_scores(streams, args.skip)
             print(f"[{time.time() - t0:.0f} s] 3D simulator tiny scenes, {noise}: done", file=sys.stderr, flush=True)
         if "scenes3d" in sections:
-            streams, info = scene3d_streams(noise, 1 if args.quick else args.scene3d_seeds, RESULTS / "e2v_scenes3d", args.regenerate,
-                                           args.scene3d_first_seed)
+            streams, info = scene3d_streams(
+                noise, 1 if args.quick else args.scene3d_seeds, RESULTS / "e2v_scenes3d", args.regenerate, args.scene3d_first_seed
+            )
             skip3d = int(round(args.scene_skip_s * 100.0))  # GT frames are at 100 Hz
-            report[f"scenes3d_{noise}"] = evaluate_streams(streams, model, skip3d, extra_skips=(args.skip,), clean_model=clean, fusion=fusion)
+            report[f"scenes3d_{noise}"] = evaluate_streams(
+                streams, model, skip3d, extra_skips=(args.skip,), clean_model=clean, fusion=fusion
+            )
             report[f"scenes3d_{noise}"]["simulator"] = info
             report[f"scenes3d_{noise}"]["oracle_exact_log_hpf"] = oracle_scores(streams, skip3d)
             del streams
@@ -376,7 +438,9 @@ def main(args: Args) -> int:
     report["bench_seconds"] = round(time.time() - t0, 1)
     (RESULTS / f"{args.name}.json").write_text(json.dumps(report, indent=2) + "\n")
 
-    print(f"\n{'data':<22} {'learned SSIM':>12} {'hpf tuned':>10} {'(cutoff)':>9} {'raw int.':>9} {'oracle':>7} {'gap':>7} {'goal':>5} | {'MSE learned':>11} {'hpf':>8} {'raw':>8} | {'struct L/H/R':>17}")
+    print(
+        f"\n{'data':<22} {'learned SSIM':>12} {'hpf tuned':>10} {'(cutoff)':>9} {'raw int.':>9} {'oracle':>7} {'gap':>7} {'goal':>5} | {'MSE learned':>11} {'hpf':>8} {'raw':>8} | {'struct L/H/R':>17}"
+    )
     for key, goal in GOALS.items():
         if key not in report:
             continue
@@ -390,16 +454,23 @@ def main(args: Args) -> int:
         if key in report:
             o = report[key]["oracle_exact_log_hpf"]
             target = report[key]["hpf_tuned"]["ssim"] + goal
-            print(f"{key} oracle (not a method): hpf on the true log intensity at the GT frames, no events: SSIM {o['best']['ssim']:.4f} at {o['best_cutoff_hz']:g} Hz"
-                  f" (the goal asks for {target:.4f})")
+            print(
+                f"{key} oracle (not a method): hpf on the true log intensity at the GT frames, no events: SSIM {o['best']['ssim']:.4f} at {o['best_cutoff_hz']:g} Hz"
+                f" (the goal asks for {target:.4f})"
+            )
     for key in ("scenes3d_clean", "scenes3d_realistic"):
         if key in report:
             r = report[key]
             print(f"\n{key} per scene (SSIM learned / tuned hpf at {r['hpf_best_cutoff_hz']:g} Hz):")
             gates = r.get("gate") or [None] * len(r["streams"])
             for name, a, b, g in zip(r["streams"], r["learned_per_stream_ssim"], r["hpf_tuned_per_stream_ssim"], gates):
-                tag = "" if g is None else f"   gate: {g['choice']} ({g['spread_ratio']:.2f})" + (f", general network {g['general_ssim']:.4f}" if "general_ssim" in g else "") + (
-                    f", clean unblended {g['clean_unfused_ssim']:.4f}" if "clean_unfused_ssim" in g else "")
+                tag = (
+                    ""
+                    if g is None
+                    else f"   gate: {g['choice']} ({g['spread_ratio']:.2f})"
+                    + (f", general network {g['general_ssim']:.4f}" if "general_ssim" in g else "")
+                    + (f", clean unblended {g['clean_unfused_ssim']:.4f}" if "clean_unfused_ssim" in g else "")
+                )
                 print(f"  {name:<28} {a:.4f} / {b:.4f}{tag}")
     for key in GOALS:
         if "gate" in report.get(key, {}):
@@ -408,12 +479,16 @@ def main(args: Args) -> int:
     if "real" in report:
         print("\nreal recordings: frames, min std, max saturated fraction, constant frames, frames/s")
         for k, v in report["real"].items():
-            print(f"  {k:<40} {v['frames']:>3} {v['min_std']:>7.1f} {v['max_saturated_frac']:>6.3f} {v['constant_frames']:>3} {v['fps']:>7.1f}")
+            print(
+                f"  {k:<40} {v['frames']:>3} {v['min_std']:>7.1f} {v['max_saturated_frac']:>6.3f} {v['constant_frames']:>3} {v['fps']:>7.1f}"
+            )
     if "speed" in report:
         print("\nspeed (frames/s, voxel grid + model, %d threads):" % args.threads)
         for k, v in report["speed"].items():
             cl = f"   clean network (as run) {v['learned_clean_fps']:>7.2f}" if v.get("learned_clean_fps") else ""
-            print(f"  {k:<10} learned (general) {v['learned_fps']:>8.2f}{cl}   hpf {v['hpf_fps']:>8.2f}   ({v['events_per_window']} events/window)")
+            print(
+                f"  {k:<10} learned (general) {v['learned_fps']:>8.2f}{cl}   hpf {v['hpf_fps']:>8.2f}   ({v['events_per_window']} events/window)"
+            )
     print(f"\nwrote {RESULTS / (args.name + '.json')} ({report['bench_seconds']:.0f} s)")
     return 0
 

@@ -103,7 +103,11 @@ def initial_model(a: Args) -> torch.nn.Module:
     model = FireNet(replace(init.cfg, hpf_skip=True, trunk_hpf=a.skip == "trunk"))
     own = model.state_dict()
     # the trunk (and, on the voxel grid only, the head's voxel-grid input channels) from the init
-    take = {k: v[:, : own[k].shape[1]] if k == "head.conv2d.weight" else v for k, v in init.state_dict().items() if k.split(".")[0] in _TRUNK}
+    take = {
+        k: v[:, : own[k].shape[1]] if k == "head.conv2d.weight" else v
+        for k, v in init.state_dict().items()
+        if k.split(".")[0] in _TRUNK
+    }
     model.load_state_dict(take, strict=False)
     return model
 
@@ -112,7 +116,9 @@ def main(a: Args) -> int:
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
     model = initial_model(a)
-    start_model = copy.deepcopy(model).eval() if a.skip != "off" else None  # the residual model before training: the gated filter bank
+    start_model = (
+        copy.deepcopy(model).eval() if a.skip != "off" else None
+    )  # the residual model before training: the gated filter bank
     roots = simulate_training_scenes(a)
     parts = [scene_sequences(r, model, a.seq_windows) for r in roots]
     vox = torch.from_numpy(np.concatenate([p[0] for p in parts]))
@@ -122,7 +128,17 @@ def main(a: Args) -> int:
     g = torch.Generator().manual_seed(a.seed)
     t0 = time.time()
     losses = []
-    for step, loss in optimise(model, vox, gt, a.steps, cosine_lr(a.lr, 0, a.steps), a.batch, a.chunk, LossConfig(burn_in=2, w_correction=a.w_correction), g):
+    for step, loss in optimise(
+        model,
+        vox,
+        gt,
+        a.steps,
+        cosine_lr(a.lr, 0, a.steps),
+        a.batch,
+        a.chunk,
+        LossConfig(burn_in=2, w_correction=a.w_correction),
+        g,
+    ):
         losses.append(loss)
         if (step + 1) % 20 == 0:
             print(f"step {step + 1}: loss {np.mean(losses[-20:]):.4f} ({time.time() - t0:.0f} s)", file=sys.stderr, flush=True)
@@ -130,7 +146,12 @@ def main(a: Args) -> int:
     save_checkpoint(B.RESULTS / f"{a.name}_model.pt", model, {"train_step": a.steps, "init": str(a.init)})
     train_s = time.time() - t0
     test_presets = [p for p in B.PRESETS_3D if p not in a.train_presets.split(",")]
-    report: dict = {"args": {k: str(v) for k, v in vars(a).items()}, "train_seconds": train_s, "pool": list(vox.shape), "test_presets": test_presets}
+    report: dict = {
+        "args": {k: str(v) for k, v in vars(a).items()},
+        "train_seconds": train_s,
+        "pool": list(vox.shape),
+        "test_presets": test_presets,
+    }
     init_model = load_checkpoint(a.init)
     for noise in ("clean", "realistic"):
         streams = [B._load_scene(B.RESULTS / "e2v_scenes3d" / f"{p}_{noise}_{sd}") for p in test_presets for sd in (7000, 7001, 7002)

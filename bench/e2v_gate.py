@@ -55,7 +55,13 @@ def _summary(rows: list[dict]) -> dict:
     for noise in ("clean", "realistic"):
         r = [x["ratio"] for x in rows if x["noise"] == noise and x["ratio"] is not None]
         ch = [x["choice"] for x in rows if x["noise"] == noise]
-        out[noise] = {"n": len(ch), "min": min(r) if r else None, "max": max(r) if r else None, "chose_clean": ch.count("clean"), "undecided": sum(x["ratio"] is None for x in rows if x["noise"] == noise)}
+        out[noise] = {
+            "n": len(ch),
+            "min": min(r) if r else None,
+            "max": max(r) if r else None,
+            "chose_clean": ch.count("clean"),
+            "undecided": sum(x["ratio"] is None for x in rows if x["noise"] == noise),
+        }
     return out
 
 
@@ -73,7 +79,9 @@ def main(args: Args) -> int:
     threshold = float(np.sqrt(clean * noisy)) if noisy > clean else None
     report: dict = {"gate": vars(base), "train": {"rows": rows, "summary": _summary(rows), "max_clean": clean, "min_noisy": noisy,
                                                    "threshold_geomean": threshold}}  # fmt: skip
-    print(f"training clutter scenes: clean max {clean:.3f}, noisy min {noisy:.3f} -> threshold {threshold} (GateConfig.threshold {base.threshold})")
+    print(
+        f"training clutter scenes: clean max {clean:.3f}, noisy min {noisy:.3f} -> threshold {threshold} (GateConfig.threshold {base.threshold})"
+    )
     if args.held_out:
         import e2v as B
 
@@ -102,13 +110,16 @@ def main(args: Args) -> int:
         report["real"] = real
     report["seconds"] = round(time.time() - t0, 1)
     (RESULTS / f"{args.name}.json").write_text(json.dumps(report, indent=2) + "\n")
+
     def fmt(x: float | None) -> str:
         return f"{x:.3f}" if x is not None else "-"
 
     print(f"\n{'set':<12} {'noise':<10} {'n':>3} {'ratio min':>9} {'max':>7} {'-> clean':>8} {'undecided':>9}")
     for key in ("train", "scenes3d", "tiny", "generator"):
         for noise, v in report.get(key, {}).get("summary", {}).items():
-            print(f"{key:<12} {noise:<10} {v['n']:>3} {fmt(v['min']):>9} {fmt(v['max']):>7} {v['chose_clean']:>8} {v['undecided']:>9}")
+            print(
+                f"{key:<12} {noise:<10} {v['n']:>3} {fmt(v['min']):>9} {fmt(v['max']):>7} {v['chose_clean']:>8} {v['undecided']:>9}"
+            )
     for r in report.get("real", []):
         print(f"real {r['name']:<40} ratio {r['ratio']} ({r['samples']} samples) -> {r['choice']}")
     print(f"\nwrote {RESULTS / (args.name + '.json')} ({report['seconds']:.0f} s)")

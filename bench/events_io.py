@@ -55,7 +55,12 @@ def write_evt21(path: Path, ev: Events) -> None:
     th = ev.t >> 6
     new = np.flatnonzero(np.r_[True, th[1:] != th[:-1]])
     base = ev.x.astype(np.uint64) & ~np.uint64(31)
-    hi = ((ev.p > 0).astype(np.uint64) << np.uint64(28)) | ((ev.t & 63).astype(np.uint64) << np.uint64(22)) | (base << np.uint64(11)) | ev.y
+    hi = (
+        ((ev.p > 0).astype(np.uint64) << np.uint64(28))
+        | ((ev.t & 63).astype(np.uint64) << np.uint64(22))
+        | (base << np.uint64(11))
+        | ev.y
+    )
     cd = (hi << np.uint64(32)) | (np.uint64(1) << (ev.x.astype(np.uint64) - base))
     words = np.insert(cd, new, ((np.uint64(0x8 << 28) | (th[new].astype(np.uint64) & np.uint64(0xFFFFFFF))) << np.uint64(32)))
     path.write_bytes(f"% format EVT21;height={H};width={W}\n% end\n".encode() + words.astype("<u8").tobytes())
@@ -150,7 +155,14 @@ def main() -> None:
             rows.append({"format": name, "events": n, "MB": path.stat().st_size / 1e6, "Mev_per_s": rate})
         pkg = evt3_pkg_rate(files["evt3"])
         if pkg is not None:
-            rows.append({"format": "evt3 (evt3 package, same file)", "events": args.events, "MB": files["evt3"].stat().st_size / 1e6, "Mev_per_s": pkg})
+            rows.append(
+                {
+                    "format": "evt3 (evt3 package, same file)",
+                    "events": args.events,
+                    "MB": files["evt3"].stat().st_size / 1e6,
+                    "Mev_per_s": pkg,
+                }
+            )
         large = None
         if args.large:
             big = d / "big.raw"
@@ -167,9 +179,16 @@ def main() -> None:
     if pkg:
         print(f"EVT3 ours / evt3 package: {ours / pkg:.2f}x")
     if large:
-        print(f"streaming 'events info' over {large['events']:,} EVT3 events ({large['MB']:.0f} MB): peak RSS {large['peak_rss_MB']:.0f} MB")
-    res = {"rows": rows, "evt3_ratio_ours_over_pkg": ours / pkg if pkg else None, "large": large,
-           "cpus": os.cpu_count(), "load_avg": os.getloadavg()}
+        print(
+            f"streaming 'events info' over {large['events']:,} EVT3 events ({large['MB']:.0f} MB): peak RSS {large['peak_rss_MB']:.0f} MB"
+        )
+    res = {
+        "rows": rows,
+        "evt3_ratio_ours_over_pkg": ours / pkg if pkg else None,
+        "large": large,
+        "cpus": os.cpu_count(),
+        "load_avg": os.getloadavg(),
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=2))
     print(f"wrote {args.out}")

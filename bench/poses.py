@@ -50,7 +50,16 @@ def ensure_scene(preset: str, noise: str, seed: int) -> Path:
 def e2v_frames(scene: Path, out: Path, n: int, method: str) -> tuple[Path, float]:
     t0 = time.perf_counter()
     if not (out / "frames.json").is_file():
-        cmd = [str(Path(sys.executable).parent / "asyncevgs"), "e2v", "run", str(scene), "--out", str(out), "--num-frames", str(n)]
+        cmd = [
+            str(Path(sys.executable).parent / "asyncevgs"),
+            "e2v",
+            "run",
+            str(scene),
+            "--out",
+            str(out),
+            "--num-frames",
+            str(n),
+        ]
         if method == "hpf":
             cmd += ["--method", "hpf"]
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -80,9 +89,11 @@ def errors(scene: Path, poses_dir: Path) -> dict:
         tm = 1e6 * float(np.mean([f["t_s"] for f in meta]))
         gext = float(np.ptp(np.array([np.linalg.inv(m)[:3, 3] for m in mats]), axis=0).max())
         base_err = np.linalg.norm(E[:3, 3] * sims["event"].scale - Eg[:3, 3])
-        out["rig"] = {"extrinsic_rot_deg": float(rotation_angle_deg(E[:3, :3], Eg[:3, :3])),
-                      "baseline_err_pct": float(100 * base_err / gext),
-                      "clock_err_ms": float(((rig["clock"]["a"] * tm + rig["clock"]["b"]) - (a * tm + b)) / 1e3)}
+        out["rig"] = {
+            "extrinsic_rot_deg": float(rotation_angle_deg(E[:3, :3], Eg[:3, :3])),
+            "baseline_err_pct": float(100 * base_err / gext),
+            "clock_err_ms": float(((rig["clock"]["a"] * tm + rig["clock"]["b"]) - (a * tm + b)) / 1e3),
+        }
     return out
 
 
@@ -112,9 +123,12 @@ def surface_distance(scene: Path, poses_dir: Path, sim, gte: list, n_views: int 
     mats = np.array([g["camera_from_world"] for g in gte])
     ext = float(np.ptp(np.array([np.linalg.inv(m)[:3, 3] for m in mats]), axis=0).max())
     fin = np.isfinite(best)
-    return {"n_points": len(X), "n_measured": int(fin.sum()),
-            "median_m": float(np.median(best[fin])) if fin.any() else None,
-            "median_pct": float(100 * np.median(best[fin]) / ext) if fin.any() else None}
+    return {
+        "n_points": len(X),
+        "n_measured": int(fin.sum()),
+        "median_m": float(np.median(best[fin])) if fin.any() else None,
+        "median_pct": float(100 * np.median(best[fin]) / ext) if fin.any() else None,
+    }
 
 
 def main() -> int:
@@ -148,12 +162,23 @@ def main() -> int:
                 for be in args.backends:
                     out = work / f"{preset}_{noise}" / f"poses_{fr}_{be}"
                     t0 = time.perf_counter()
-                    row = {"preset": preset, "noise": noise, "frames": fr, "backend": be, "isa": isa,
-                           "reads_gt": fr == "gt-frames"}
+                    row = {
+                        "preset": preset,
+                        "noise": noise,
+                        "frames": fr,
+                        "backend": be,
+                        "isa": isa,
+                        "reads_gt": fr == "gt-frames",
+                    }
                     try:
                         rep = estimate_poses(scene, fdir, out, be, args.seed, overwrite=True)
-                        row.update(registered=rep["registered"], seconds=time.perf_counter() - t0, e2v_seconds=e2v_s,
-                                   points=rep["points"].get("n_points"), **errors(scene, out))
+                        row.update(
+                            registered=rep["registered"],
+                            seconds=time.perf_counter() - t0,
+                            e2v_seconds=e2v_s,
+                            points=rep["points"].get("n_points"),
+                            **errors(scene, out),
+                        )
                     except InputError as e:
                         row.update(error=str(e), seconds=time.perf_counter() - t0)
                     rows.append(row)
@@ -178,12 +203,18 @@ def fmt(r: dict) -> str:
     ps = r.get("points_surface") or {}
     if ps.get("median_pct") is not None:
         rs = f"{r.get('points', 0):6d} pts {ps['median_pct']:5.2f}% " + rs
-    return f"{r['preset']:7s} {r['noise']:9s} {r['frames']:9s} {r['backend']:6s} " + " | ".join(cells) + f" | {r['seconds']:5.1f}s {rs}"
+    return (
+        f"{r['preset']:7s} {r['noise']:9s} {r['frames']:9s} {r['backend']:6s} "
+        + " | ".join(cells)
+        + f" | {r['seconds']:5.1f}s {rs}"
+    )
 
 
 def table(rows: list[dict]) -> str:
-    head = ("scene   noise     frames    backend   RGB reg  centre  rot  |  event reg centre rot  |  time  "
-            "points: count, median distance to the surface (% extent); rig: extrinsic rot, baseline err (% extent), clock err")
+    head = (
+        "scene   noise     frames    backend   RGB reg  centre  rot  |  event reg centre rot  |  time  "
+        "points: count, median distance to the surface (% extent); rig: extrinsic rot, baseline err (% extent), clock err"
+    )
     return "\n".join([head] + [fmt(r) for r in rows])
 
 

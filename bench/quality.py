@@ -78,18 +78,40 @@ def train_and_eval(scene: Path, poses: Path, run: Path, method: str, args, stage
     done = marker.is_file() and json.loads(marker.read_text()) == want and (run / "summary.json").is_file()
     t0 = time.perf_counter()
     if args.retrain or not done:
-        train_run(scene, poses, run, cfg, overwrite=True, stop_at=args.max_steps, progress=not args.quiet,
-                  stage1=stage1, cache_dir=cache)
+        train_run(
+            scene,
+            poses,
+            run,
+            cfg,
+            overwrite=True,
+            stop_at=args.max_steps,
+            progress=not args.quiet,
+            stage1=stage1,
+            cache_dir=cache,
+        )
         marker.write_text(json.dumps(want))
         (run / "metrics.json").unlink(missing_ok=True)
     s = json.loads((run / "summary.json").read_text())
     wall = time.perf_counter() - t0
-    m = json.loads((run / "metrics.json").read_text()) if (run / "metrics.json").is_file() else evaluate_run(
-        run, scene, progress=False)
-    return {"psnr": m["psnr"], "ssim": m["ssim"], "lpips": m.get("lpips"), "psnr_aligned": m["psnr_aligned"],
-            "ssim_aligned": m["ssim_aligned"], "train_s": s["train_seconds"], "train_wall_s": round(wall, 1),
-            "steps": s["steps"], "ms_per_step": s["ms_per_step"], "num_gaussians": s["num_gaussians"],
-            "stage1_seconds": s.get("stage1_seconds"), "complete": s["complete"]}
+    m = (
+        json.loads((run / "metrics.json").read_text())
+        if (run / "metrics.json").is_file()
+        else evaluate_run(run, scene, progress=False)
+    )
+    return {
+        "psnr": m["psnr"],
+        "ssim": m["ssim"],
+        "lpips": m.get("lpips"),
+        "psnr_aligned": m["psnr_aligned"],
+        "ssim_aligned": m["ssim_aligned"],
+        "train_s": s["train_seconds"],
+        "train_wall_s": round(wall, 1),
+        "steps": s["steps"],
+        "ms_per_step": s["ms_per_step"],
+        "num_gaussians": s["num_gaussians"],
+        "stage1_seconds": s.get("stage1_seconds"),
+        "complete": s["complete"],
+    }
 
 
 HPF_CUTOFFS = (1.0, 2.0, 5.0, 10.0, 20.0, 40.0)  # Hz, the grid the hpf lever's cutoff is tuned on
@@ -113,8 +135,20 @@ def tuned_hpf_frames(scene: Path, work: Path, n: int) -> tuple[Path, float, dict
     for f in HPF_CUTOFFS:
         out = work / f"hpf_{f:g}hz"
         if not (out / "frames.json").is_file():
-            cmd = [str(Path(sys.executable).parent / "asyncevgs"), "e2v", "run", str(scene), "--out", str(out),
-                   "--num-frames", str(n), "--method", "hpf", "--hpf-cutoff-hz", str(f)]
+            cmd = [
+                str(Path(sys.executable).parent / "asyncevgs"),
+                "e2v",
+                "run",
+                str(scene),
+                "--out",
+                str(out),
+                "--num-frames",
+                str(n),
+                "--method",
+                "hpf",
+                "--hpf-cutoff-hz",
+                str(f),
+            ]
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         vals = []
         for fr in json.loads((out / "frames.json").read_text())["frames"]:
@@ -142,8 +176,7 @@ def pose_refinement(scene: Path, poses: Path, run: Path) -> dict:
 
     def short(frames: list[dict]) -> dict:
         e, _ = gt_pose_errors(sc, frames)
-        return {k: None if v is None else [round(v["rot_deg_median"], 3), round(v["centre_pct_median"], 3)]
-                for k, v in e.items()}
+        return {k: None if v is None else [round(v["rot_deg_median"], 3), round(v["centre_pct_median"], 3)] for k, v in e.items()}
 
     return {"pose_err_in": short(json.loads((poses / "cameras.json").read_text())), "pose_err_out": short(cams)}
 
@@ -173,9 +206,17 @@ def run_preset(preset: str, args, rows: list[dict]) -> None:
         backend = poses_for(scene, fdir, poses, args.seed)
         stage1 = runs / "ours" if base in ABLATIONS and (runs / "ours" / "stage1.ckpt").is_file() else None
         run = runs / method.replace("@", "_at_")
-        row = {"scene": preset, "method": method, "frames": kind, "poses": backend, "reads_gt": kind == "gt-frames",
-               "isa": cpu_isa(), "run_at": time.strftime("%Y-%m-%d %H:%M:%S"), "max_steps": args.max_steps,
-               "stage1_reused": str(stage1) if stage1 else None}
+        row = {
+            "scene": preset,
+            "method": method,
+            "frames": kind,
+            "poses": backend,
+            "reads_gt": kind == "gt-frames",
+            "isa": cpu_isa(),
+            "run_at": time.strftime("%Y-%m-%d %H:%M:%S"),
+            "max_steps": args.max_steps,
+            "stage1_reused": str(stage1) if stage1 else None,
+        }
         if kind == "hpf":
             row.update(hpf_cutoff_hz=cutoff, hpf_ssim_by_cutoff=hpf_scores)
         try:
@@ -196,10 +237,15 @@ def fmt(r: dict) -> str:
     pe = ""
     if r.get("pose_err_out"):
         pe = "  pose err (deg, %) rgb {} -> {}, event {} -> {}".format(
-            r["pose_err_in"].get("rgb"), r["pose_err_out"].get("rgb"), r["pose_err_in"].get("event"),
-            r["pose_err_out"].get("event"))
-    return (f"{r['scene']:7s} {r['method']:18s} PSNR {r['psnr']:6.2f} SSIM {r['ssim']:.3f} (aligned {r['psnr_aligned']:.2f})"
-            f"  train {r['train_s']:6.0f} s  {r['ms_per_step']:6.1f} ms/step  poses {r['poses'][:24]}{pe}")
+            r["pose_err_in"].get("rgb"),
+            r["pose_err_out"].get("rgb"),
+            r["pose_err_in"].get("event"),
+            r["pose_err_out"].get("event"),
+        )
+    return (
+        f"{r['scene']:7s} {r['method']:18s} PSNR {r['psnr']:6.2f} SSIM {r['ssim']:.3f} (aligned {r['psnr_aligned']:.2f})"
+        f"  train {r['train_s']:6.0f} s  {r['ms_per_step']:6.1f} ms/step  poses {r['poses'][:24]}{pe}"
+    )
 
 
 def _cell(v, best: bool, f: str) -> str:
@@ -221,10 +267,12 @@ def table(rows: list[dict], methods: list[str], title: str) -> str:
         bs = max(r["ssim"] for r in sub)
         lp = [r["lpips"] for r in sub if r.get("lpips") is not None]
         for r in sorted(sub, key=lambda r: methods.index(r["method"])):
-            out.append(f"| {sc} | {r['method']} | {_cell(r['psnr'], r['psnr'] == bp, '.2f')} | "
-                       f"{_cell(r['ssim'], r['ssim'] == bs, '.3f')} | "
-                       f"{_cell(r.get('lpips'), bool(lp) and r.get('lpips') == min(lp), '.3f')} | "
-                       f"{r['train_s']:.0f} | {r.get('poses', '')[:20]} |")
+            out.append(
+                f"| {sc} | {r['method']} | {_cell(r['psnr'], r['psnr'] == bp, '.2f')} | "
+                f"{_cell(r['ssim'], r['ssim'] == bs, '.3f')} | "
+                f"{_cell(r.get('lpips'), bool(lp) and r.get('lpips') == min(lp), '.3f')} | "
+                f"{r['train_s']:.0f} | {r.get('poses', '')[:20]} |"
+            )
     return "\n".join(out)
 
 
@@ -242,10 +290,16 @@ def _average(ok: list[dict], scenes: list[str]) -> list[dict]:
     for m, d in by.items():
         rs = [d[s] for s in common]
         lp = [r.get("lpips") for r in rs]
-        avg.append({"method": m, "psnr": float(np.mean([r["psnr"] for r in rs])),
-                    "ssim": float(np.mean([r["ssim"] for r in rs])),
-                    "lpips": None if None in lp else float(np.mean(lp)),
-                    "train_s": float(np.mean([r["train_s"] for r in rs])), "poses": f"{len(common)} scenes"})
+        avg.append(
+            {
+                "method": m,
+                "psnr": float(np.mean([r["psnr"] for r in rs])),
+                "ssim": float(np.mean([r["ssim"] for r in rs])),
+                "lpips": None if None in lp else float(np.mean(lp)),
+                "train_s": float(np.mean([r["train_s"] for r in rs])),
+                "poses": f"{len(common)} scenes",
+            }
+        )
     return avg
 
 

@@ -60,15 +60,23 @@ def run_one(n: int, size: str, backend: str, repeats: int, seed: int) -> dict:
             cpu.append(1e3 * (c2 - c0))
         if i == 0:
             vis = (meta["radii"] > 0).all(-1)
-            info = {"visible": int(vis.sum()),
-                    "n_isect": int(len(meta["flatten_ids"])) if "flatten_ids" in meta else None}
+            info = {"visible": int(vis.sum()), "n_isect": int(len(meta["flatten_ids"])) if "flatten_ids" in meta else None}
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     tot = [a + b for a, b in zip(fwd, bwd)]
-    return {"n": n, "size": size, "backend": backend, "repeats": repeats,
-            "fwd_ms": statistics.median(fwd), "bwd_ms": statistics.median(bwd),
-            "total_ms": statistics.median(tot), "total_min_ms": min(tot),
-            "cpu_ms": statistics.median(cpu),  # process CPU time of fwd+bwd, all threads
-            "peak_rss_mb": rss1 / 1024.0, "peak_rss_delta_mb": (rss1 - rss0) / 1024.0, **info}
+    return {
+        "n": n,
+        "size": size,
+        "backend": backend,
+        "repeats": repeats,
+        "fwd_ms": statistics.median(fwd),
+        "bwd_ms": statistics.median(bwd),
+        "total_ms": statistics.median(tot),
+        "total_min_ms": min(tot),
+        "cpu_ms": statistics.median(cpu),  # process CPU time of fwd+bwd, all threads
+        "peak_rss_mb": rss1 / 1024.0,
+        "peak_rss_delta_mb": (rss1 - rss0) / 1024.0,
+        **info,
+    }
 
 
 def main() -> int:
@@ -77,10 +85,13 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=7, help="timed repeats per numba configuration")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-torch", action="store_true", help="skip the (slow) pure-torch baseline")
-    ap.add_argument("--omp-active", action="store_true",
-                    help="keep the OpenMP default (spinning) wait policy; by default children run with "
-                         "OMP_WAIT_POLICY=PASSIVE, which stops torch's and numba's idle threads from spinning "
-                         "against each other on the 2 shared cores")
+    ap.add_argument(
+        "--omp-active",
+        action="store_true",
+        help="keep the OpenMP default (spinning) wait policy; by default children run with "
+        "OMP_WAIT_POLICY=PASSIVE, which stops torch's and numba's idle threads from spinning "
+        "against each other on the 2 shared cores",
+    )
     ap.add_argument("--out", type=Path, default=HERE / "results" / "raster.json")
     ap.add_argument("--child", nargs=3, metavar=("N", "SIZE", "BACKEND"), help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -95,17 +106,19 @@ def main() -> int:
     load = os.getloadavg()
     rows = []
     for n, size, backend in configs:
-        cmd = [sys.executable, __file__, "--child", str(n), size, backend, "--repeats", str(a.repeats),
-               "--seed", str(a.seed)]
+        cmd = [sys.executable, __file__, "--child", str(n), size, backend, "--repeats", str(a.repeats), "--seed", str(a.seed)]
         env = dict(os.environ)
         if not a.omp_active:
             env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
         out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env)
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
         r = rows[-1]
-        print(f"{backend:6s} N={n:>7,d} {size:>8s}  fwd {r['fwd_ms']:8.1f} ms  bwd {r['bwd_ms']:8.1f} ms  "
-              f"total {r['total_ms']:8.1f} ms (min {r['total_min_ms']:.1f}, cpu {r['cpu_ms']:.0f})  peak RSS {r['peak_rss_mb']:7.1f} MB "
-              f"(+{r['peak_rss_delta_mb']:.1f})  isect {r['n_isect']}", flush=True)
+        print(
+            f"{backend:6s} N={n:>7,d} {size:>8s}  fwd {r['fwd_ms']:8.1f} ms  bwd {r['bwd_ms']:8.1f} ms  "
+            f"total {r['total_ms']:8.1f} ms (min {r['total_min_ms']:.1f}, cpu {r['cpu_ms']:.0f})  peak RSS {r['peak_rss_mb']:7.1f} MB "
+            f"(+{r['peak_rss_delta_mb']:.1f})  isect {r['n_isect']}",
+            flush=True,
+        )
     by = {(r["n"], r["size"], r["backend"]): r for r in rows}
     speedups = {}
     for n, s in TORCH_CONFIGS:
@@ -116,9 +129,19 @@ def main() -> int:
     print(f"load average before {load[0]:.2f}, after {load_after[0]:.2f} (2 shared cores)")
     a.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = a.out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"rows": rows, "speedups": speedups, "load_before": load, "load_after": load_after,
-                               "omp_wait_policy": "default" if a.omp_active else os.environ.get("OMP_WAIT_POLICY", "PASSIVE"),
-                               "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}, indent=1))
+    tmp.write_text(
+        json.dumps(
+            {
+                "rows": rows,
+                "speedups": speedups,
+                "load_before": load,
+                "load_after": load_after,
+                "omp_wait_policy": "default" if a.omp_active else os.environ.get("OMP_WAIT_POLICY", "PASSIVE"),
+                "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            },
+            indent=1,
+        )
+    )
     os.replace(tmp, a.out)
     print(f"wrote {a.out}")
     return 0

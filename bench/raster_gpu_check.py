@@ -36,13 +36,16 @@ def run_case(case: dict, seed: int) -> dict:
     res = {}
     for dev in ("cpu", "cuda"):
         s = random_scene(case["n"], w, h, seed=seed, n_cameras=case["n_cameras"])
-        s = {k: (v.detach().to(dev).requires_grad_() if k in INPUTS else (v.to(dev) if torch.is_tensor(v) else v))
-             for k, v in s.items()}
+        s = {
+            k: (v.detach().to(dev).requires_grad_() if k in INPUTS else (v.to(dev) if torch.is_tensor(v) else v))
+            for k, v in s.items()
+        }
         bg = None
         if case.get("backgrounds"):
             bg = torch.rand(case["n_cameras"], 3, generator=torch.Generator().manual_seed(seed)).to(dev).requires_grad_()
-        col, alp, meta = rasterization(**s, backgrounds=bg, rasterize_mode=case["rasterize_mode"],
-                                       render_mode=case["render_mode"])
+        col, alp, meta = rasterization(
+            **s, backgrounds=bg, rasterize_mode=case["rasterize_mode"], render_mode=case["render_mode"]
+        )
         meta["means2d"].retain_grad()
         g = torch.Generator().manual_seed(seed + 1)
         wc = torch.randn(col.shape, generator=g).to(dev)
@@ -82,8 +85,7 @@ def main() -> int:
     if not torch.cuda.is_available():
         print("no CUDA GPU: nothing checked", file=sys.stderr)
         return 2
-    report = {"device": torch.cuda.get_device_name(0), "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-              "cases": []}
+    report = {"device": torch.cuda.get_device_name(0), "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "cases": []}
     ok = True
     for i, case in enumerate(CASES[: a.scenes]):
         t0 = time.time()

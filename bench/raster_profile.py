@@ -63,33 +63,73 @@ def main() -> int:
         oT = np.empty((1, h, w), np.float32)
         oL = np.empty((1, h, w), np.int32)
         bg = np.zeros((1, D), np.float32)
-        t("raster_fwd", lambda: kc.raster_fwd(m2, co, cl, op, bg, False, b.tile_offsets, b.flat_ids, b.isect_rows,
-                                              w, h, 16, cs, oc, oT, oL, nw))
+        t(
+            "raster_fwd",
+            lambda: kc.raster_fwd(
+                m2, co, cl, op, bg, False, b.tile_offsets, b.flat_ids, b.isect_rows, w, h, 16, cs, oc, oT, oL, nw
+            ),
+        )
         vc = np.ones((1, h, w, D), np.float32)
         va = np.full((1, h, w), 0.5, np.float32)
 
         def bwd():
             isect = np.empty((len(b.flat_ids), kc.N_FIXED + D), np.float32)
-            kc.raster_bwd(m2, co, cl, op, bg, False, b.tile_offsets, b.flat_ids, b.isect_rows, w, h, 16, cs, oT, oL,
-                          vc, va, False, isect, nw)
+            kc.raster_bwd(
+                m2,
+                co,
+                cl,
+                op,
+                bg,
+                False,
+                b.tile_offsets,
+                b.flat_ids,
+                b.isect_rows,
+                w,
+                h,
+                16,
+                cs,
+                oT,
+                oL,
+                vc,
+                va,
+                False,
+                isect,
+                nw,
+            )
             return isect
+
         isect = t("raster_bwd", bwd)
         G = m2.shape[0]
-        outs_g = (np.empty((G, 2), np.float32), np.empty((G, 3), np.float32), np.empty(G, np.float32),
-                  np.empty((G, 2), np.float32), np.empty((G, D), np.float32))
+        outs_g = (
+            np.empty((G, 2), np.float32),
+            np.empty((G, 3), np.float32),
+            np.empty(G, np.float32),
+            np.empty((G, 2), np.float32),
+            np.empty((G, D), np.float32),
+        )
         t("reduce", lambda: kc.reduce_isect_grads(isect, b.isect_pos, b.gstart, *outs_g))
 
         def pf():
-            return project_fused(sc["means"], sc["quats"], sc["scales"], sc["opacities"], sc["viewmats"], sc["Ks"],
-                                 w, h, 0.3, 0.01, 1e10)
+            return project_fused(
+                sc["means"], sc["quats"], sc["scales"], sc["opacities"], sc["viewmats"], sc["Ks"], w, h, 0.3, 0.01, 1e10
+            )
+
         outs = t("proj_fwd", pf)
         gr = [torch.ones_like(x) for x in outs[1:]]
         t("proj_bwd", lambda: torch.autograd.backward(outs[1:], gr))
 
         def binning_all():
-            return bin_gaussians(meta["means2d"].detach().numpy(), meta["conics"].detach().numpy(),
-                                 meta["opacities"].detach().numpy(), meta["radii"].numpy(), meta["depths"].detach().numpy(),
-                                 w, h, 16)
+            return bin_gaussians(
+                meta["means2d"].detach().numpy(),
+                meta["conics"].detach().numpy(),
+                meta["opacities"].detach().numpy(),
+                meta["radii"].numpy(),
+                meta["depths"].detach().numpy(),
+                w,
+                h,
+                16,
+            )
+
         t("bin(meta)", binning_all)
 
         def step():
@@ -97,11 +137,14 @@ def main() -> int:
                 v.grad = None
             col, alp, meta = rasterization(**sc)
             (col.sum() + 0.5 * alp.sum()).backward()
+
         t("step", step)
     print(f"N={a.n} {a.size} isect={len(b.flat_ids)}  (median over {a.repeats}: wall ms / cpu ms)")
     for k, v in times.items():
-        print(f"  {k:12s} {statistics.median(x[0] for x in v):7.2f} / {statistics.median(x[1] for x in v):7.2f}"
-              f"   min wall {min(x[0] for x in v):.2f}")
+        print(
+            f"  {k:12s} {statistics.median(x[0] for x in v):7.2f} / {statistics.median(x[1] for x in v):7.2f}"
+            f"   min wall {min(x[0] for x in v):.2f}"
+        )
     return 0
 
 

@@ -7,8 +7,9 @@ import math
 import torch
 
 
-def random_scene(n: int, width: int, height: int, seed: int = 0, dtype: torch.dtype = torch.float32,
-                 n_cameras: int = 1, device: str = "cpu") -> dict:
+def random_scene(
+    n: int, width: int, height: int, seed: int = 0, dtype: torch.dtype = torch.float32, n_cameras: int = 1, device: str = "cpu"
+) -> dict:
     """N Gaussians filling a camera's view at depths 2-6, sized for a few pixels at 320x180.
 
     Returns rasterization() keyword arguments (leaf tensors that require grad, viewmats included).

@@ -82,34 +82,57 @@ def run_scene(preset: str, args: argparse.Namespace) -> list[dict]:
         train_method = "3dgs" if method == "ceiling" else method
         src = sharp_scene(scene, work) if method == "ceiling" else scene
         cfg = train_preset("cpu", train_method)
-        cfg = dataclasses.replace(cfg, seed=args.seed, threads=args.threads,
-                                  deblur=dataclasses.replace(cfg.deblur, motion=args.motion))
+        cfg = dataclasses.replace(
+            cfg, seed=args.seed, threads=args.threads, deblur=dataclasses.replace(cfg.deblur, motion=args.motion)
+        )
         run = work / method
         t0 = time.perf_counter()
         s = train_run(src, poses, run, cfg, overwrite=True, stop_at=args.max_steps, progress=not args.quiet)
         wall = time.perf_counter() - t0
         m = evaluate_run(run, scene, EvalConfig(threads=args.threads), progress=not args.quiet)
         share = s["render_forward_ms_per_step"] / max(s["ms_per_step"], 1e-9)
-        row = {"scene": preset, "method": method, "psnr": m["psnr"], "ssim": m["ssim"], "psnr_aligned": m["psnr_aligned"],
-               "ssim_aligned": m["ssim_aligned"], "lpips": m["lpips"], "train_s": s["train_seconds"], "train_wall_s": round(wall, 1),
-               "eval_s": m["eval_seconds"], "steps": s["steps"], "ms_per_step": s["ms_per_step"], "render_fwd_share": round(share, 3),
-               "render_fwd_ms": s["render_forward_ms_per_step"], "backward_ms": s["backward_ms_per_step"],
-               "num_gaussians": s["num_gaussians"], "resolution": s["resolution"], "isa": cpu_isa()}
+        row = {
+            "scene": preset,
+            "method": method,
+            "psnr": m["psnr"],
+            "ssim": m["ssim"],
+            "psnr_aligned": m["psnr_aligned"],
+            "ssim_aligned": m["ssim_aligned"],
+            "lpips": m["lpips"],
+            "train_s": s["train_seconds"],
+            "train_wall_s": round(wall, 1),
+            "eval_s": m["eval_seconds"],
+            "steps": s["steps"],
+            "ms_per_step": s["ms_per_step"],
+            "render_fwd_share": round(share, 3),
+            "render_fwd_ms": s["render_forward_ms_per_step"],
+            "backward_ms": s["backward_ms_per_step"],
+            "num_gaussians": s["num_gaussians"],
+            "resolution": s["resolution"],
+            "isa": cpu_isa(),
+        }
         rows.append(row)
-        print(f"  {preset:7s} {method:9s} PSNR {row['psnr']:6.2f}  SSIM {row['ssim']:.4f}  train {row['train_s']:6.1f} s  "
-              f"eval {row['eval_s']:5.1f} s  ({cpu_isa()})", flush=True)
+        print(
+            f"  {preset:7s} {method:9s} PSNR {row['psnr']:6.2f}  SSIM {row['ssim']:.4f}  train {row['train_s']:6.1f} s  "
+            f"eval {row['eval_s']:5.1f} s  ({cpu_isa()})",
+            flush=True,
+        )
     return rows
 
 
 def table(rows: list[dict]) -> str:
-    head = ("| scene | method | PSNR | SSIM | PSNR aligned | SSIM aligned | train s | ms/step | render fwd ms (share) "
-            "| backward ms | eval s | Gaussians | ISA |")
+    head = (
+        "| scene | method | PSNR | SSIM | PSNR aligned | SSIM aligned | train s | ms/step | render fwd ms (share) "
+        "| backward ms | eval s | Gaussians | ISA |"
+    )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
-        lines.append(f"| {r['scene']} | {r['method']} | {r['psnr']:.2f} | {r['ssim']:.4f} | {r['psnr_aligned']:.2f} | "
-                     f"{r['ssim_aligned']:.4f} | {r['train_s']:.1f} | {r['ms_per_step']:.1f} | {r['render_fwd_ms']:.1f} "
-                     f"({100 * r['render_fwd_share']:.0f} %) | {r['backward_ms']:.1f} | "
-                     f"{r['eval_s']:.1f} | {r['num_gaussians']:,} | {r['isa']} |")
+        lines.append(
+            f"| {r['scene']} | {r['method']} | {r['psnr']:.2f} | {r['ssim']:.4f} | {r['psnr_aligned']:.2f} | "
+            f"{r['ssim_aligned']:.4f} | {r['train_s']:.1f} | {r['ms_per_step']:.1f} | {r['render_fwd_ms']:.1f} "
+            f"({100 * r['render_fwd_share']:.0f} %) | {r['backward_ms']:.1f} | "
+            f"{r['eval_s']:.1f} | {r['num_gaussians']:,} | {r['isa']} |"
+        )
     return "\n".join(lines)
 
 
@@ -119,8 +142,12 @@ def summary(rows: list[dict]) -> dict:
     out: dict = {}
     for m in sorted({r["method"] for r in rows}):
         sel = [r for r in rows if r["method"] == m]
-        out[m] = {"psnr": float(np.mean([r["psnr"] for r in sel])), "ssim": float(np.mean([r["ssim"] for r in sel])),
-                  "train_s": float(np.mean([r["train_s"] for r in sel])), "scenes": len(sel)}
+        out[m] = {
+            "psnr": float(np.mean([r["psnr"] for r in sel])),
+            "ssim": float(np.mean([r["ssim"] for r in sel])),
+            "train_s": float(np.mean([r["train_s"] for r in sel])),
+            "scenes": len(sel),
+        }
     if "3dgs" in out and "deblurgs" in out:
         out["deblurgs_minus_3dgs_db"] = out["deblurgs"]["psnr"] - out["3dgs"]["psnr"]
         out["goal_met"] = out["deblurgs_minus_3dgs_db"] >= 1.5
@@ -144,8 +171,10 @@ def main() -> int:
     ap.add_argument("--name", default="train")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args()
-    print(f"bench/train.py: cpu preset, GT poses, deblur gains for {args.motion} motion, ISA {cpu_isa()}, "
-          f"{args.threads} threads", flush=True)
+    print(
+        f"bench/train.py: cpu preset, GT poses, deblur gains for {args.motion} motion, ISA {cpu_isa()}, {args.threads} threads",
+        flush=True,
+    )
     rows = []
     for preset in args.scenes:
         rows += run_scene(preset, args)

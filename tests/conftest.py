@@ -100,8 +100,17 @@ def render_toy(g: dict[str, torch.Tensor], T: np.ndarray) -> np.ndarray:
 
     from asyncevgs.render import rasterization
 
-    img, _, _ = rasterization(g["means"], g["quats"], g["scales"], g["opacities"], g["colors"],
-                              torch.tensor(T, dtype=torch.float32)[None], torch.tensor(K_TOY, dtype=torch.float32)[None], W, H)
+    img, _, _ = rasterization(
+        g["means"],
+        g["quats"],
+        g["scales"],
+        g["opacities"],
+        g["colors"],
+        torch.tensor(T, dtype=torch.float32)[None],
+        torch.tensor(K_TOY, dtype=torch.float32)[None],
+        W,
+        H,
+    )
     return img[0].clamp(0, 1).numpy()
 
 
@@ -114,11 +123,26 @@ def make_toy_scene(root: Path, n_train: int = 6, n_test: int = 2) -> Path:
         for i, T in enumerate(cams):
             rel = f"{sub}/{i:06d}.png"
             write_image(root / rel, (render_toy(g, T) * 255 + 0.5).astype(np.uint8))
-            frames.append({"name": f"{sub}/{i:06d}", "camera": "rgb", "width": W, "height": H, "K": K_TOY.tolist(),
-                           "camera_from_world": T.tolist(), "file": rel})
+            frames.append(
+                {
+                    "name": f"{sub}/{i:06d}",
+                    "camera": "rgb",
+                    "width": W,
+                    "height": H,
+                    "K": K_TOY.tolist(),
+                    "camera_from_world": T.tolist(),
+                    "file": rel,
+                }
+            )
     write_json(root / "gt" / "cameras.json", frames)
-    write_json(root / "scene.json", {"format_version": 1, "rgb_camera": {"width": W, "height": H},
-                                     "event_camera": {"width": W, "height": H, "contrast_threshold": 0.2}})
+    write_json(
+        root / "scene.json",
+        {
+            "format_version": 1,
+            "rgb_camera": {"width": W, "height": H},
+            "event_camera": {"width": W, "height": H, "contrast_threshold": 0.2},
+        },
+    )
     return root
 
 
@@ -144,8 +168,14 @@ def trained_toy_run(toy_scene: Path, toy_poses: Path, tmp_path_factory: pytest.T
     from asyncevgs.train.run import train_run
 
     run = tmp_path_factory.mktemp("toy") / "run"
-    cfg = TrainConfig(max_steps=60, sh_degree=1, sh_degree_interval=20, checkpoint_every=10**6, num_train_renders=0,
-                      strategy=StrategyConfig(refine_start_iter=10, refine_stop_iter=50, refine_every=10, reset_every=10**6))
+    cfg = TrainConfig(
+        max_steps=60,
+        sh_degree=1,
+        sh_degree_interval=20,
+        checkpoint_every=10**6,
+        num_train_renders=0,
+        strategy=StrategyConfig(refine_start_iter=10, refine_stop_iter=50, refine_every=10, reset_every=10**6),
+    )
     train_run(toy_scene, toy_poses, run, cfg, progress=False, tensorboard=False)
     return run
 
@@ -155,8 +185,9 @@ def toy():
     """The toy scene's helpers (tests cannot import conftest under --import-mode=importlib)."""
     from types import SimpleNamespace
 
-    return SimpleNamespace(K=K_TOY, W=W, H=H, render=render_toy, cameras=toy_cameras, gaussians=toy_gaussians,
-                           make_scene=make_toy_scene)
+    return SimpleNamespace(
+        K=K_TOY, W=W, H=H, render=render_toy, cameras=toy_cameras, gaussians=toy_gaussians, make_scene=make_toy_scene
+    )
 
 
 @pytest.fixture(scope="session")

@@ -18,8 +18,7 @@ STEPS = "8"
 
 
 def _bench(scene: Path, out: Path, *extra: str) -> list[str]:
-    return ["bench", "--scenes", str(scene), "--out", str(out), "--pose-backend", "gt", "--max-steps", STEPS, "--quiet",
-            *extra]
+    return ["bench", "--scenes", str(scene), "--out", str(out), "--pose-backend", "gt", "--max-steps", STEPS, "--quiet", *extra]
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +32,7 @@ def scene(event_scene, tmp_path_factory) -> Path:
 def bench(scene: Path, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("bench") / "out"
     argv = _bench(scene, out, "--methods", "3dgs", "ours", "ours-no-struct", "--resolution-row", "tiny")
-    argv[argv.index("gt") + 1: argv.index("gt") + 1] = ["colmap"]  # a second backend: registration only
+    argv[argv.index("gt") + 1 : argv.index("gt") + 1] = ["colmap"]  # a second backend: registration only
     assert main(argv) == 0
     return out
 
@@ -115,8 +114,7 @@ def test_a_scene_computes_e2v_and_poses_once_and_a_rerun_skips_everything(bench:
 
     # the scene's preparation ran e2v and poses in the first method's folder, whose own run then skipped them
     assert states("3dgs") == {"e2v": "skipped", "poses": "skipped", "train": "ran", "eval": "ran"}
-    assert states("ours") == states("ours-no-struct") == {"e2v": "reused", "poses": "reused", "train": "ran",
-                                                          "eval": "ran"}
+    assert states("ours") == states("ours-no-struct") == {"e2v": "reused", "poses": "reused", "train": "ran", "eval": "ran"}
     colmap = json.loads((bench / "poses" / "tiny" / "colmap" / "pipeline.json").read_text())["stages"]
     assert colmap["e2v"]["state"] == "reused" and colmap["poses"]["state"] == "ran"
     before = json.loads((bench / "report.json").read_text())["tables"]
@@ -133,21 +131,25 @@ def test_ray_local_gives_the_local_loops_results(bench: Path, scene: Path, tmp_p
     ray_report, local = json.loads((out / "report.json").read_text()), json.loads((bench / "report.json").read_text())
     for m in ("3dgs", "ours"):
         a, b = ray_report["runs"]["tiny"][m]["metrics"], local["runs"]["tiny"][m]["metrics"]
-        assert {k: a[k] for k in ("psnr", "ssim", "lpips", "steps", "num_gaussians")} == \
-               {k: b[k] for k in ("psnr", "ssim", "lpips", "steps", "num_gaussians")}
+        assert {k: a[k] for k in ("psnr", "ssim", "lpips", "steps", "num_gaussians")} == {
+            k: b[k] for k in ("psnr", "ssim", "lpips", "steps", "num_gaussians")
+        }
     states = json.loads((out / "runs" / "tiny" / "ours" / "pipeline.json").read_text())["stages"]
     assert states["e2v"]["state"] == "reused" and states["poses"]["state"] == "reused"
     assert ray_report["tables"]["methods"] == local["tables"]["methods"]  # same rows, values and bold marks
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--scenes", "{missing}", "--methods", "3dgs"], "scene folder does not exist"),
-    (["--scenes", "{scene}", "--methods", "3dgs", "nerf"], "unknown method 'nerf' (known: 3dgs, deblurgs"),
-    (["--scenes", "{scene}", "--pose-backend", "sift"], "unknown pose backend 'sift'"),
-    (["--scenes", "{scene}", "--resolution-row", "nowhere"], "unknown simulator preset 'nowhere'"),
-    (["--scenes", "{scene}", "--max-steps", "0"], "--max-steps must be a positive integer, got 0"),
-    ([], "give at least one scene folder"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--scenes", "{missing}", "--methods", "3dgs"], "scene folder does not exist"),
+        (["--scenes", "{scene}", "--methods", "3dgs", "nerf"], "unknown method 'nerf' (known: 3dgs, deblurgs"),
+        (["--scenes", "{scene}", "--pose-backend", "sift"], "unknown pose backend 'sift'"),
+        (["--scenes", "{scene}", "--resolution-row", "nowhere"], "unknown simulator preset 'nowhere'"),
+        (["--scenes", "{scene}", "--max-steps", "0"], "--max-steps must be a positive integer, got 0"),
+        ([], "give at least one scene folder"),
+    ],
+)
 def test_bad_input_is_one_clear_line_and_writes_nothing(argv, message, scene: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "out"
     argv = [a.format(missing=tmp_path / "nope", scene=scene) for a in argv]
@@ -164,10 +166,14 @@ def test_tables_mark_ties_and_leave_incomplete_averages_null() -> None:
         return {"metrics": {"psnr": psnr, "ssim": ssim, "lpips": None}, "error": None}
 
     results = {
-        "scenes": [{"name": "a", "role": "main", "methods": ["3dgs", "ours"]},
-                   {"name": "b", "role": "main", "methods": ["3dgs", "ours"]}],
-        "runs": {"a": {"3dgs": run(20.001, 0.5), "ours": run(20.004, 0.6)},
-                 "b": {"3dgs": run(21.0, 0.7), "ours": {"error": "poses failed", "stages": []}}},
+        "scenes": [
+            {"name": "a", "role": "main", "methods": ["3dgs", "ours"]},
+            {"name": "b", "role": "main", "methods": ["3dgs", "ours"]},
+        ],
+        "runs": {
+            "a": {"3dgs": run(20.001, 0.5), "ours": run(20.004, 0.6)},
+            "b": {"3dgs": run(21.0, 0.7), "ours": {"error": "poses failed", "stages": []}},
+        },
         "registration": {"a": {"gt": {"rgb": [3, 3], "event": [4, 5]}}, "b": {"gt": {"error": "boom"}}},
     }
     t = build_tables(results, ["gt"])
@@ -188,8 +194,10 @@ def test_the_default_path_does_not_import_ray() -> None:
     import subprocess
     import sys
 
-    code = ("import sys, asyncevgs.bench.cli, asyncevgs.bench.run, asyncevgs.bench.tables, asyncevgs.bench.html; "
-            "from asyncevgs.cli import main; main(['bench', '--help']); assert 'ray' not in sys.modules")
+    code = (
+        "import sys, asyncevgs.bench.cli, asyncevgs.bench.run, asyncevgs.bench.tables, asyncevgs.bench.html; "
+        "from asyncevgs.cli import main; main(['bench', '--help']); assert 'ray' not in sys.modules"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
 
@@ -201,8 +209,20 @@ def test_the_report_opens_in_a_headless_browser_with_every_image_loaded(bench: P
     if browser is None:
         pytest.skip("no chromium on this machine (apt-get install chromium)")
     n = len(re.findall(r"<img ", (bench / "report.html").read_text()))
-    r = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=5000",
-                        "--dump-dom", (bench / "report.html").as_uri()], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            browser,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--virtual-time-budget=5000",
+            "--dump-dom",
+            (bench / "report.html").as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     check = re.search(r'<p id="image-check">([^<]*)</p>', r.stdout)
     assert check is not None, r.stderr[-2000:]
     assert check[1] == f"all {n} images loaded"

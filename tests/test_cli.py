@@ -38,7 +38,9 @@ def test_every_group_has_help():
 def test_error_exit_code_without_traceback(tmp_path):
     bad = tmp_path / "x.raw"
     bad.write_bytes(b"% format EVT9\n% end\n")
-    r = subprocess.run([sys.executable, "-m", "asyncevgs.cli", "events", "info", str(bad)], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "asyncevgs.cli", "events", "info", str(bad)], capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 1 and "Traceback" not in r.stderr and "EVT9" in r.stderr
 
 
@@ -67,8 +69,12 @@ def _help(argv: list[str], capsys) -> str:
 
 def test_seed_options_that_do_nothing_say_so_in_help(capsys):
     # commands (or backends) that draw nothing at random still take --seed (one interface); their help says so
-    for argv, says in ((["e2v", "run"], "--seed INT no randomness is used"), (["e2v", "average"], "--seed INT no randomness is used"),
-                       (["eval"], "--seed INT Unused (evaluation draws nothing at random)"), (["poses"], "unused by vggt")):
+    for argv, says in (
+        (["e2v", "run"], "--seed INT no randomness is used"),
+        (["e2v", "average"], "--seed INT no randomness is used"),
+        (["eval"], "--seed INT Unused (evaluation draws nothing at random)"),
+        (["poses"], "unused by vggt"),
+    ):
         assert says in _help(argv, capsys), argv
     for argv in (["simulate"], ["e2v", "train"], ["train"], ["demo"]):  # these use it
         h = _help(argv, capsys)

@@ -12,8 +12,16 @@ def test_demo_tiny_runs_the_whole_pipeline(tmp_path, capsys):
     assert main(["demo", "--preset", "tiny", "--out", str(out), "--quiet", "--max-steps", "30"]) == 0
     summary = json.loads((out / "demo.json").read_text())
     names = [s["name"].split(" (")[0] for s in summary["stages"]]
-    assert names == ["simulate", "scene check", "ours: e2v", "ours: poses", "ours: train", "ours: eval",
-                     "3dgs: train", "3dgs: eval"]
+    assert names == [
+        "simulate",
+        "scene check",
+        "ours: e2v",
+        "ours: poses",
+        "ours: train",
+        "ours: eval",
+        "3dgs: train",
+        "3dgs: eval",
+    ]
     assert all(s["state"] in ("ran", "skipped") and "seconds" in s for s in summary["stages"])
     sim, check = summary["stages"][0]["result"], summary["stages"][1]["result"]  # the check's line comes from its report's fields
     n_events = sim.split(" events")[0].rsplit(" ", 1)[-1]

@@ -19,7 +19,9 @@ def _module_name(path: Path) -> str:
 
 
 def _is_type_checking(test: ast.expr) -> bool:
-    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
 
 
 def _imports(tree: ast.AST, here: str, is_package: bool, modules: set[str]) -> set[str]:
@@ -93,7 +95,9 @@ def test_import_graph_has_no_circle():
     """Edges: every import of an ``asyncevgs`` module, at module level and inside functions alike (a
     function-local import only delays the circle to the call); ``if TYPE_CHECKING:`` imports do not count."""
     graph = import_graph()
-    assert "asyncevgs.e2v.run" in graph and "asyncevgs.e2v.run" in graph["asyncevgs.e2v.cli"]  # the walk sees function-local imports
+    assert (
+        "asyncevgs.e2v.run" in graph and "asyncevgs.e2v.run" in graph["asyncevgs.e2v.cli"]
+    )  # the walk sees function-local imports
     cycle = find_cycle(graph)
     assert cycle is None, "import circle: " + " -> ".join(cycle)
 

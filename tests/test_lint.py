@@ -6,8 +6,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 REPO = Path(__file__).resolve().parents[1]
 PATHS = ["asyncevgs", "tests", "bench", "scripts"]
 
@@ -22,7 +20,6 @@ def test_ruff_check():
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
 
 
-@pytest.mark.xfail(strict=False, reason="repo-wide format pending (lead applies it after merging)")
 def test_ruff_format_check():
     r = _ruff("format", "--check", "--no-cache")
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]

@@ -72,7 +72,10 @@ BAD = [  # (argv with {ev} = an event file, {out} = a path that must stay absent
     ("e2v run {ev} --out {out} --method hpf --clean-fusion 1.5", "--clean-fusion must be in [0, 1], got 1.5"),
     ("e2v train --out {out} --preset smoke --iterations 0", "--iterations must be a positive integer, got 0"),
     ("e2v train --out {out} --preset smoke --threads 0", "--threads must be a positive integer, got 0"),
-    ("poses {ev} --out {out} --backend gt --estimate.max-features 0", "--estimate.max-features must be a positive integer, got 0"),
+    (
+        "poses {ev} --out {out} --backend gt --estimate.max-features 0",
+        "--estimate.max-features must be a positive integer, got 0",
+    ),
     ("train {ev} --poses {ev} --out {out} --max-steps 0", "--max-steps must be a positive integer, got 0"),
     ("eval {ev} --scene {ev} --refine-steps -1", "--refine-steps must be a non-negative integer, got -1"),
     ("demo --out {out} --preset tiny --max-steps -3", "--max-steps must be a positive integer, got -3"),

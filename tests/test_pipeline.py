@@ -83,8 +83,9 @@ def test_killed_training_resumes_and_foreign_folders_are_refused(scene_copy: Pat
 
 def test_reuse_takes_a_siblings_e2v_and_poses_only_where_the_input_hashes_match(scene_copy: Path, tmp_path: Path) -> None:
     first = tmp_path / "3dgs"
-    s = run_pipeline(scene_copy, first, PipelineConfig(method="3dgs", pose_backend="gt", max_steps=4), progress=False,
-                     until="poses")
+    s = run_pipeline(
+        scene_copy, first, PipelineConfig(method="3dgs", pose_backend="gt", max_steps=4), progress=False, until="poses"
+    )
     assert _states(s) == {"e2v": "ran", "poses": "ran"} and s["metrics"] is None
     assert not (first / "train").exists()
     other = tmp_path / "deblurgs"
@@ -98,12 +99,24 @@ def test_reuse_takes_a_siblings_e2v_and_poses_only_where_the_input_hashes_match(
     s = run_pipeline(scene_copy, other, cfg, progress=False, reuse=first)
     assert set(_states(s).values()) == {"skipped"}
     # another seed changes the poses hash (not e2v's): e2v is reused, poses are computed
-    s = run_pipeline(scene_copy, tmp_path / "seed1", PipelineConfig(method="deblurgs", pose_backend="gt", max_steps=4,
-                                                                    seed=1), progress=False, reuse=first, until="poses")
+    s = run_pipeline(
+        scene_copy,
+        tmp_path / "seed1",
+        PipelineConfig(method="deblurgs", pose_backend="gt", max_steps=4, seed=1),
+        progress=False,
+        reuse=first,
+        until="poses",
+    )
     assert _states(s) == {"e2v": "reused", "poses": "ran"}
     # a sibling whose record does not match (another E2V method) gives nothing
-    s = run_pipeline(scene_copy, tmp_path / "hpf", PipelineConfig(method="3dgs", pose_backend="gt", e2v_method="hpf"),
-                     progress=False, reuse=first, until="poses")
+    s = run_pipeline(
+        scene_copy,
+        tmp_path / "hpf",
+        PipelineConfig(method="3dgs", pose_backend="gt", e2v_method="hpf"),
+        progress=False,
+        reuse=first,
+        until="poses",
+    )
     assert _states(s) == {"e2v": "ran", "poses": "ran"}
     with pytest.raises(InputError, match="until"):
         run_pipeline(scene_copy, tmp_path / "x", cfg, progress=False, until="train")  # type: ignore[arg-type]

@@ -29,12 +29,16 @@ def scene(tmp_path):
         for i in range(n):
             Image.fromarray(np.full((24, 32, 3), 40 * i, np.uint8)).save(root / sub / f"{i:04d}.png")
     write_events(root / "events.h5", Events(*random_events(1000, 40, 30, seed=5)), 40, 30)
-    (root / "scene.json").write_text(json.dumps({
-        "format_version": 1,
-        "rgb_camera": {"width": 32, "height": 24},
-        "event_camera": {"width": 40, "height": 30, "contrast_threshold": 0.2},
-        "notes": "test",
-    }))
+    (root / "scene.json").write_text(
+        json.dumps(
+            {
+                "format_version": 1,
+                "rgb_camera": {"width": 32, "height": 24},
+                "event_camera": {"width": 40, "height": 30, "contrast_threshold": 0.2},
+                "notes": "test",
+            }
+        )
+    )
     (root / "gt").mkdir()
     frames = [_frame(f"rgb_{i}", "rgb", 32, 24, file=f"rgb/{i:04d}.png") for i in range(3)]
     frames += [_frame("ev_0", "event", 40, 30, t_us=1000)]
@@ -69,8 +73,16 @@ def test_every_problem_reported_in_one_pass(scene, capsys):
     (scene / "scene.json").write_text(json.dumps(meta))
     rep = check_scene(scene)
     text = "\n".join(rep.problems)
-    for needle in ("mixed frame sizes", "unreadable image", "escapes the scene folder", "not orthonormal",
-                   "integer 't_us'", "'camera' must be", "duplicate name", "but scene.json says event_camera 41x30"):
+    for needle in (
+        "mixed frame sizes",
+        "unreadable image",
+        "escapes the scene folder",
+        "not orthonormal",
+        "integer 't_us'",
+        "'camera' must be",
+        "duplicate name",
+        "but scene.json says event_camera 41x30",
+    ):
         assert needle in text, needle
     assert main(["scene", "check", str(scene)]) == 1
     assert "problem(s)" in capsys.readouterr().out

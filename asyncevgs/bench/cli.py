@@ -45,9 +45,17 @@ class Bench:
     def run(self) -> int:
         from asyncevgs.bench.run import BenchConfig, run_bench
 
-        cfg = BenchConfig(scenes=self.scenes, methods=self.methods, out=self.out, preset=self.preset,
-                          pose_backends=self.pose_backend, max_steps=self.max_steps, seed=self.seed,
-                          resolution_row=self.resolution_row, ray=self.ray)
+        cfg = BenchConfig(
+            scenes=self.scenes,
+            methods=self.methods,
+            out=self.out,
+            preset=self.preset,
+            pose_backends=self.pose_backend,
+            max_steps=self.max_steps,
+            seed=self.seed,
+            resolution_row=self.resolution_row,
+            ray=self.ray,
+        )
         report = run_bench(cfg, progress=not self.quiet)
         out = Path(report["config"]["out"])
         print((out / "report.md").read_text())

@@ -56,14 +56,14 @@ def _boxed(img: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
     y0, x0, h, w = box
     out = img.copy()
     red = np.array([255, 0, 0], np.uint8)
-    out[y0, x0:x0 + w] = out[y0 + h - 1, x0:x0 + w] = red
-    out[y0:y0 + h, x0] = out[y0:y0 + h, x0 + w - 1] = red
+    out[y0, x0 : x0 + w] = out[y0 + h - 1, x0 : x0 + w] = red
+    out[y0 : y0 + h, x0] = out[y0 : y0 + h, x0 + w - 1] = red
     return out
 
 
 def _zoom(img: np.ndarray, box: tuple[int, int, int, int]) -> np.ndarray:
     y0, x0, h, w = box
-    return np.repeat(np.repeat(img[y0:y0 + h, x0:x0 + w], ZOOM, 0), ZOOM, 1)
+    return np.repeat(np.repeat(img[y0 : y0 + h, x0 : x0 + w], ZOOM, 0), ZOOM, 1)
 
 
 def _centre(camera_from_world: Any) -> np.ndarray:
@@ -114,8 +114,10 @@ def _plot(path: Path, curves: dict[str, list[tuple[int, float]]], ylabel: str, l
 
 def _figure(src: str, caption: str, plot: bool = False) -> str:
     cls = ' class="plot"' if plot else ""
-    return (f'<figure><img{cls} src="{html.escape(src)}" alt="{html.escape(caption)}">'
-            f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+    return (
+        f'<figure><img{cls} src="{html.escape(src)}" alt="{html.escape(caption)}">'
+        f"<figcaption>{html.escape(caption)}</figcaption></figure>"
+    )
 
 
 def scene_section(files: Path, rel: str, scene: dict[str, Any], runs: dict[str, dict]) -> str:
@@ -138,8 +140,9 @@ def scene_section(files: Path, rel: str, scene: dict[str, Any], runs: dict[str, 
         train = [f for f in cams if f.get("camera") == "rgb" and str(f.get("file", "")).startswith("rgb/")]
         blurred = None
         if train:
-            near = min(train, key=lambda f: float(np.linalg.norm(_centre(f["camera_from_world"]) -
-                                                                 _centre(test["camera_from_world"]))))
+            near = min(
+                train, key=lambda f: float(np.linalg.norm(_centre(f["camera_from_world"]) - _centre(test["camera_from_world"])))
+            )
             blurred = (near["name"], _u8(load_image(root / near["file"], factor)))
         box = crop_box(gt.mean(-1))
         tiles = [("GT " + view, gt)] + ([(f"blurred input {blurred[0]} (nearest camera)", blurred[1])] if blurred else [])
@@ -154,8 +157,11 @@ def scene_section(files: Path, rel: str, scene: dict[str, Any], runs: dict[str, 
             if img.shape == gt.shape:
                 _png(files / name / f"crop_{i}.png", _zoom(img, box))
                 crops.append(_figure(f"{rel}/{name}/crop_{i}.png", f"{caption}, crop x{ZOOM}"))
-        parts += [f"<h3>Test view {html.escape(view)}</h3>", '<div class="row">' + "".join(row) + "</div>",
-                  '<div class="row">' + "".join(crops) + "</div>"]
+        parts += [
+            f"<h3>Test view {html.escape(view)}</h3>",
+            '<div class="row">' + "".join(row) + "</div>",
+            '<div class="row">' + "".join(crops) + "</div>",
+        ]
     parts += _event_frames(files, rel, name, root, cams, runs)
     parts += _curves(files, rel, name, runs)
     return "\n".join(parts)
@@ -164,8 +170,7 @@ def scene_section(files: Path, rel: str, scene: dict[str, Any], runs: dict[str, 
 def _event_frames(files: Path, rel: str, name: str, root: Path, cams: list[dict], runs: dict[str, dict]) -> list[str]:
     from PIL import Image
 
-    e2v = next((Path(r["run"]) / "e2v" for r in runs.values() if (Path(r["run"]) / "e2v" / "frames.json").is_file()),
-               None)
+    e2v = next((Path(r["run"]) / "e2v" for r in runs.values() if (Path(r["run"]) / "e2v" / "frames.json").is_file()), None)
     gt_ev = sorted((f for f in cams if f.get("camera") == "event" and "t_us" in f), key=lambda f: f["t_us"])
     if e2v is None or not gt_ev:
         why = "no E2V frames" if e2v is None else "the scene has no GT event frames (gt/event_frames/)"
@@ -181,9 +186,12 @@ def _event_frames(files: Path, rel: str, name: str, root: Path, cams: list[dict]
             lin = np.asarray(im, dtype=np.float64) / (65535.0 if im.mode.startswith("I") else 255.0)
         _png(files / name / f"event_gt_{k}.png", _u8(lin ** (1 / 2.2)))
         _png(files / name / f"event_e2v_{k}.png", np.asarray(Image.open(e2v / e["file"]).convert("L")))
-        out.append('<div class="pair">' + _figure(f"{rel}/{name}/event_gt_{k}.png", f"GT event frame t={g['t_us']} us")
-                   + _figure(f"{rel}/{name}/event_e2v_{k}.png",
-                             f"E2V t={e['t_us']} us ({(e['t_us'] - g['t_us']) / 1000:+.1f} ms)") + "</div>")
+        out.append(
+            '<div class="pair">'
+            + _figure(f"{rel}/{name}/event_gt_{k}.png", f"GT event frame t={g['t_us']} us")
+            + _figure(f"{rel}/{name}/event_e2v_{k}.png", f"E2V t={e['t_us']} us ({(e['t_us'] - g['t_us']) / 1000:+.1f} ms)")
+            + "</div>"
+        )
     return ["<h3>E2V frames beside GT event frames (nearest in time)</h3>", '<div class="row">' + "".join(out) + "</div>"]
 
 
@@ -201,9 +209,11 @@ def _curves(files: Path, rel: str, name: str, runs: dict[str, dict]) -> list[str
         _plot(files / name / "psnr.png", psnr, "PSNR (dB)", log_y=False)
         figs.append(_figure(f"{rel}/{name}/psnr.png", "PSNR per step", plot=True))
     else:
-        note = ["<p>No PSNR-vs-step plot: the training logs (train/log.jsonl) record losses, Gaussian counts and "
-                "learning rates per step but no PSNR, and no per-step test renders are kept; the final PSNR is in "
-                "the tables.</p>"]
+        note = [
+            "<p>No PSNR-vs-step plot: the training logs (train/log.jsonl) record losses, Gaussian counts and "
+            "learning rates per step but no PSNR, and no per-step test renders are kept; the final PSNR is in "
+            "the tables.</p>"
+        ]
     return ["<h3>Training</h3>", '<div class="row">' + "".join(figs) + "</div>"] + note
 
 
@@ -228,11 +238,11 @@ def table_html(table: dict[str, Any]) -> str:
     from asyncevgs.bench.tables import grid
 
     head, rows, errors = grid(table)
-    out = [f"<h3>{html.escape(table['title'])}</h3><table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head)
-           + "</tr>"]
+    out = [f"<h3>{html.escape(table['title'])}</h3><table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr>"]
     for r in rows:
-        out.append("<tr>" + "".join(f"<td>{'<b>' if b else ''}{html.escape(t)}{'</b>' if b else ''}</td>" for t, b in r)
-                   + "</tr>")
+        out.append(
+            "<tr>" + "".join(f"<td>{'<b>' if b else ''}{html.escape(t)}{'</b>' if b else ''}</td>" for t, b in r) + "</tr>"
+        )
     out.append("</table>")
     if errors:
         out.append("<ul>" + "".join(f"<li>{html.escape(e)}</li>" for e in errors) + "</ul>")
@@ -249,8 +259,10 @@ def write_html(out: Path, report: dict[str, Any]) -> Path:
     with staged_folder(out / "report_files") as tmp:
         for s in report["scenes"]:
             body.append(scene_section(tmp, "report_files", s, report["runs"].get(s["name"], {})))
-    page = ('<!DOCTYPE html>\n<html><head><meta charset="utf-8"><title>asyncevgs bench</title>'
-            f"<style>{CSS}</style></head><body>\n" + "\n".join(body) + f"\n{IMAGE_CHECK}\n</body></html>\n")
+    page = (
+        '<!DOCTYPE html>\n<html><head><meta charset="utf-8"><title>asyncevgs bench</title>'
+        f"<style>{CSS}</style></head><body>\n" + "\n".join(body) + f"\n{IMAGE_CHECK}\n</body></html>\n"
+    )
     with atomic_path(out / "report.html") as tmp_html:
         tmp_html.write_text(page)
     return out / "report.html"

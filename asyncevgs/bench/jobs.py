@@ -33,8 +33,14 @@ def prepare_scene(prep: dict[str, Any], progress: bool = False) -> dict[str, Any
     backends: dict[str, str | None] = {}
     for backend, folder in prep["extra"]:
         try:
-            run_pipeline(prep["scene_dir"], folder, dataclasses.replace(pcfg, pose_backend=backend), progress=progress,
-                         reuse=prep["first"], until="poses")
+            run_pipeline(
+                prep["scene_dir"],
+                folder,
+                dataclasses.replace(pcfg, pose_backend=backend),
+                progress=progress,
+                reuse=prep["first"],
+                until="poses",
+            )
             backends[backend] = None
         except InputError as e:
             backends[backend] = str(e)
@@ -50,12 +56,13 @@ def run_job(job: dict[str, Any], prep: dict[str, Any], progress: bool = False) -
     if prep.get("error"):
         return head | {"error": f"not run: the scene's e2v / poses failed ({prep['error']})", "stages": []}
     try:
-        s = run_pipeline(job["scene_dir"], job["out"], PipelineConfig(**job["cfg"]), progress=progress,
-                         reuse=job["reuse"])
+        s = run_pipeline(job["scene_dir"], job["out"], PipelineConfig(**job["cfg"]), progress=progress, reuse=job["reuse"])
     except InputError as e:
         return head | {"error": str(e), "stages": []}
-    return head | {"error": None, "stages": [{k: st.get(k) for k in ("name", "state", "seconds", "result")}
-                                             for st in s["stages"]]}
+    return head | {
+        "error": None,
+        "stages": [{k: st.get(k) for k in ("name", "state", "seconds", "result")} for st in s["stages"]],
+    }
 
 
 def execute_local(plan: Plan, progress: bool = True) -> tuple[list[dict], list[dict]]:

@@ -22,8 +22,7 @@ from asyncevgs.errors import InputError
 
 POSE_BACKENDS = ("auto", "rig", "colmap", "vggt", "gt")
 RESOLUTION_METHODS = ("ours", "3dgs")  # the paper's resolution-flexibility row: ours against 3dgs
-METRIC_KEYS = ("psnr", "ssim", "lpips", "lpips_reason", "psnr_aligned", "ssim_aligned", "steps", "num_gaussians",
-               "train_seconds")
+METRIC_KEYS = ("psnr", "ssim", "lpips", "lpips_reason", "psnr_aligned", "ssim_aligned", "steps", "num_gaussians", "train_seconds")
 
 
 @dataclass
@@ -83,8 +82,9 @@ def validate(cfg: BenchConfig) -> BenchConfig:
         from asyncevgs.synth.scenes import PRESETS
 
         if cfg.resolution_row not in PRESETS:
-            raise InputError(f"unknown simulator preset {cfg.resolution_row!r} for --resolution-row "
-                             f"(known: {', '.join(PRESETS)})")
+            raise InputError(
+                f"unknown simulator preset {cfg.resolution_row!r} for --resolution-row (known: {', '.join(PRESETS)})"
+            )
         if resolution_scene_name(cfg.resolution_row) in names:
             raise InputError(f"a scene is already named {resolution_scene_name(cfg.resolution_row)!r}")
     if out.exists() and not out.is_dir():
@@ -105,8 +105,7 @@ def simulate_resolution_scene(preset: str, seed: int, root: Path, progress: bool
     from asyncevgs.fileio import staged_folder
     from asyncevgs.synth.simulate import SimConfig, simulate
 
-    cfg = SimConfig.tiny(seed=seed, rgb_scale=0.5) if preset == "tiny" else SimConfig(preset=preset, seed=seed,
-                                                                                      rgb_scale=0.5)
+    cfg = SimConfig.tiny(seed=seed, rgb_scale=0.5) if preset == "tiny" else SimConfig(preset=preset, seed=seed, rgb_scale=0.5)
     dst = root / resolution_scene_name(preset)
     want = json.loads(json.dumps(dataclasses.asdict(cfg)))
     try:
@@ -126,17 +125,27 @@ def make_plan(cfg: BenchConfig, scene_dirs: list[tuple[str, Path, str]]) -> Plan
     scenes, preps, jobs = [], [], []
     for name, path, role in scene_dirs:
         methods = RESOLUTION_METHODS if role == "resolution" else cfg.methods
-        pcfg = PipelineConfig(method=methods[0], preset=cfg.preset, pose_backend=cfg.pose_backends[0],
-                              max_steps=cfg.max_steps, seed=cfg.seed)
+        pcfg = PipelineConfig(
+            method=methods[0], preset=cfg.preset, pose_backend=cfg.pose_backends[0], max_steps=cfg.max_steps, seed=cfg.seed
+        )
         runs = cfg.out / "runs" / name
         first = runs / methods[0]
         extra = [] if role == "resolution" else [[b, str(cfg.out / "poses" / name / b)] for b in cfg.pose_backends[1:]]
         scenes.append({"name": name, "path": str(path), "role": role, "methods": list(methods)})
-        preps.append({"scene": name, "scene_dir": str(path), "first": str(first), "cfg": dataclasses.asdict(pcfg),
-                      "extra": extra})
+        preps.append(
+            {"scene": name, "scene_dir": str(path), "first": str(first), "cfg": dataclasses.asdict(pcfg), "extra": extra}
+        )
         for i, m in enumerate(methods):
-            jobs.append({"scene": name, "scene_dir": str(path), "method": m, "out": str(runs / m),
-                         "reuse": None if i == 0 else str(first), "cfg": dataclasses.asdict(pcfg) | {"method": m}})
+            jobs.append(
+                {
+                    "scene": name,
+                    "scene_dir": str(path),
+                    "method": m,
+                    "out": str(runs / m),
+                    "reuse": None if i == 0 else str(first),
+                    "cfg": dataclasses.asdict(pcfg) | {"method": m},
+                }
+            )
     return Plan(scenes, preps, jobs)
 
 

@@ -35,8 +35,7 @@ def _mark_best(rows: list[dict], columns: list[str], keys: list[tuple[str, int, 
                     r["cells"][col].setdefault("bold", []).append(key)
 
 
-def metric_table(title: str, runs: dict[str, dict], scenes: list[str], methods: list[str],
-                 average: bool) -> dict[str, Any]:
+def metric_table(title: str, runs: dict[str, dict], scenes: list[str], methods: list[str], average: bool) -> dict[str, Any]:
     """Rows of ``methods`` with a cell per scene (and the average): {psnr, ssim, lpips[, bold]} or {error}."""
     rows = []
     for m in methods:
@@ -49,8 +48,9 @@ def metric_table(title: str, runs: dict[str, dict], scenes: list[str], methods: 
             cells[s] = {k: met[k] for k, *_ in METRICS} if met else {"error": run.get("error") or "no metrics"}
         if average:
             have = [cells.get(s, {}) for s in scenes]
-            cells[AVERAGE] = {k: (sum(c[k] for c in have) / len(have) if all(c.get(k) is not None for c in have)
-                                  else None) for k, *_ in METRICS}
+            cells[AVERAGE] = {
+                k: (sum(c[k] for c in have) / len(have) if all(c.get(k) is not None for c in have) else None) for k, *_ in METRICS
+            }
         rows.append({"method": m, "cells": cells})
     columns = scenes + ([AVERAGE] if average else [])
     _mark_best(rows, columns, [(k, d, h) for k, _, d, h in METRICS])
@@ -97,7 +97,7 @@ def build_tables(results: dict[str, Any], pose_backends: tuple[str, ...] | list[
     if res:
         s = res[0]
         rgb, ev = s.get("rgb_size") or ["?", "?"], s.get("event_size") or ["?", "?"]
-        title = (f"Resolution flexibility: {s['name']} (RGB {rgb[0]}x{rgb[1]}, events {ev[0]}x{ev[1]})")
+        title = f"Resolution flexibility: {s['name']} (RGB {rgb[0]}x{rgb[1]}, events {ev[0]}x{ev[1]})"
         tables["resolution"] = metric_table(title, runs, [s["name"]], s["methods"], average=False)
     return tables
 
@@ -141,9 +141,11 @@ def grid(table: dict[str, Any]) -> tuple[list[str], list[list[tuple[str, bool]]]
     return head, rows, errors
 
 
-INTRO = ("PSNR in dB (higher is better), SSIM (higher), LPIPS (lower; null where its weights are missing) on the "
-         "scenes' sharp test views, after test-pose refinement (`asyncevgs eval`). Best per column in bold; "
-         "averages are over all scenes (null unless every scene has the value).")
+INTRO = (
+    "PSNR in dB (higher is better), SSIM (higher), LPIPS (lower; null where its weights are missing) on the "
+    "scenes' sharp test views, after test-pose refinement (`asyncevgs eval`). Best per column in bold; "
+    "averages are over all scenes (null unless every scene has the value)."
+)
 ORDER = ("methods", "ablations", "resolution", "registration")
 
 

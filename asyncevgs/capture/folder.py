@@ -107,9 +107,7 @@ def bring_events(src: Path, folder: Path, mode: EventFile, width: int, height: i
     try:
         os.link(target, dst)
     except OSError as e:
-        raise InputError(
-            f"cannot hard-link it into {folder.parent} ({e.strerror}); use --event-file symlink", src
-        ) from None
+        raise InputError(f"cannot hard-link it into {folder.parent} ({e.strerror}); use --event-file symlink", src) from None
     return dst.name, f"hard link of {target}"
 
 
@@ -134,9 +132,7 @@ def capture(
         raise InputError("exists (use --overwrite to replace it)", out)
     size = resolve_sensor_size(events, None, cfg.width, cfg.height, required=False)
     if size is None:
-        raise InputError(
-            f"unknown event sensor size: the file does not state it; {HOW_TO_STATE.split(' or ')[0]}", events
-        )
+        raise InputError(f"unknown event sensor size: the file does not state it; {HOW_TO_STATE.split(' or ')[0]}", events)
     with open_events(events, size.width, size.height) as r:
         event_format = r.format
     info, frames = decode_frames(video, fps=cfg.fps)

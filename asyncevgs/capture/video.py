@@ -171,15 +171,11 @@ def frame_times(
             rate = rate_without_timestamps(rates, fps, path)
         if rate is not None:
             if p is not None:
-                raise InputError(
-                    f"frame {i} has a presentation timestamp but the first frame has none; remux the video", path
-                )
+                raise InputError(f"frame {i} has a presentation timestamp but the first frame has none; remux the video", path)
             yield i / rate
             continue
         if p is None:
-            raise InputError(
-                f"frame {i} has no presentation timestamp while earlier frames have; remux the video", path
-            )
+            raise InputError(f"frame {i} has no presentation timestamp while earlier frames have; remux the video", path)
         if time_base is None:
             raise InputError("the video stream has no time base for its timestamps", path)
         t = float(p * time_base)

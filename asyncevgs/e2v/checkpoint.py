@@ -70,10 +70,12 @@ def model_from_checkpoint_dict(ckpt: Any, source: str | Path = "<checkpoint>") -
     else:
         raise InputError(f"not an E2V checkpoint: no 'state_dict' among keys {sorted(map(str, ckpt))[:8]}", source)
     if arch is None:
-        raise InputError("cannot tell the architecture: no 'arch' key and the state-dict keys match neither E2VID nor FireNet", source)
+        raise InputError(
+            "cannot tell the architecture: no 'arch' key and the state-dict keys match neither E2VID nor FireNet", source
+        )
     if not isinstance(arch, str):
         raise InputError(f"'arch' must be a string, got {type(arch).__name__}", source)
-    sd = {k[len("module."):] if k.startswith("module.") else k: v for k, v in sd.items()}  # DataParallel saves
+    sd = {k[len("module.") :] if k.startswith("module.") else k: v for k, v in sd.items()}  # DataParallel saves
     if "num_bins" not in config:
         w = sd.get("unetrecurrent.head.conv2d.weight", sd.get("head.conv2d.weight"))
         if isinstance(w, torch.Tensor) and w.ndim == 4:

@@ -21,7 +21,9 @@ class Run:
     out: Path  # output folder (PNG frames + frames.json); never the input folder
     method: Literal["learned", "hpf", "checkpoint"] = "learned"  # shipped network | high-pass filter | --checkpoint
     checkpoint: Path | None = None  # E2VID / FireNet checkpoint for --method checkpoint
-    network: Literal["auto", "general", "clean"] = "auto"  # --method learned: auto lets the noise gate pick per stream (clean network below a spread ratio of 2.0, else general); clean: only for noise-free (simulated) events
+    network: Literal["auto", "general", "clean"] = (
+        "auto"  # --method learned: auto lets the noise gate pick per stream (clean network below a spread ratio of 2.0, else general); clean: only for noise-free (simulated) events
+    )
     clean_flips: bool = True  # the clean network as a 4-way mirror ensemble (sharper, 4x its time); --no-clean-flips runs it once
     clean_fusion: float = 0.3  # largest share of a 0.5 Hz high-pass filter image blended into the clean network's frames (weighted by their agreement; sharper textures); 0: none
     num_frames: int | None = None  # frames to write (default: as many as RGB frames in a scene, else every window)
@@ -50,7 +52,9 @@ class Run:
         )  # fmt: skip
         net = f", {summary['network']} network" if summary["network"] else ""
         net += f" + {summary['fusion']['cutoff_hz']:g} Hz filter fused" if summary["fusion"] else ""
-        print(f"wrote {summary['num_frames']} frames to {self.out} ({summary['frames_per_second']:.1f} frames/s, {summary['windows']} windows{net})")
+        print(
+            f"wrote {summary['num_frames']} frames to {self.out} ({summary['frames_per_second']:.1f} frames/s, {summary['windows']} windows{net})"
+        )
         return 0
 
 
@@ -59,17 +63,43 @@ class Train:
     """Train an E2V network on simulated sequences; writes model.pt + train_log.json into --out."""
 
     out: Path  # output folder
-    preset: Literal["firenet-cpu", "firenet-hpf-cpu", "firenet-hpf-long-cpu", "firenet-skip-cpu", "firenet-3d-cpu", "firenet-3d-skip-cpu", "e2vid8-3d-cpu", "firenet-3d-clean-a-cpu", "firenet-3d-clean-b-cpu", "firenet-3d-clean-c-cpu", "firenet-3d-clean-d-cpu", "firenet-3d-clean-cpu", "firenet-3d-clean-fine-cpu", "firenet-3d-clean-wide-cpu", "smoke", "smoke-hpf", "smoke-skip", "smoke-3d", "smoke-soup"] = "firenet-3d-cpu"  # recipe: firenet-3d-cpu the shipped general network's, firenet-3d-clean-cpu (a soup: stages a-d and their average) the clean network's (asyncevgs/e2v/weights/MODEL_CARD.md)
+    preset: Literal[
+        "firenet-cpu",
+        "firenet-hpf-cpu",
+        "firenet-hpf-long-cpu",
+        "firenet-skip-cpu",
+        "firenet-3d-cpu",
+        "firenet-3d-skip-cpu",
+        "e2vid8-3d-cpu",
+        "firenet-3d-clean-a-cpu",
+        "firenet-3d-clean-b-cpu",
+        "firenet-3d-clean-c-cpu",
+        "firenet-3d-clean-d-cpu",
+        "firenet-3d-clean-cpu",
+        "firenet-3d-clean-fine-cpu",
+        "firenet-3d-clean-wide-cpu",
+        "smoke",
+        "smoke-hpf",
+        "smoke-skip",
+        "smoke-3d",
+        "smoke-soup",
+    ] = "firenet-3d-cpu"  # recipe: firenet-3d-cpu the shipped general network's, firenet-3d-clean-cpu (a soup: stages a-d and their average) the clean network's (asyncevgs/e2v/weights/MODEL_CARD.md)
     iterations: int | None = None  # override the preset's optimiser steps (changes the schedule)
     stop_after: int | None = None  # stop after this many steps of the schedule (same weights as the full run there)
     seed: int = 0  # data, initialisation and batch order
     threads: int = 1  # torch CPU threads and data-simulation processes
-    device: Literal["cpu", "cuda"] = "cpu"  # where the network trains (every stage of the recipe); cuda needs a GPU and a CUDA build of torch; only cpu runs repeat bit for bit
-    init_checkpoint: Path | None = None  # for presets with a first stage (a soup: its common start) start from this result of it instead of training it
+    device: Literal["cpu", "cuda"] = (
+        "cpu"  # where the network trains (every stage of the recipe); cuda needs a GPU and a CUDA build of torch; only cpu runs repeat bit for bit
+    )
+    init_checkpoint: Path | None = (
+        None  # for presets with a first stage (a soup: its common start) start from this result of it instead of training it
+    )
     # NAME=PATH [NAME=PATH ...]: use PATH as the result of stage NAME of the recipe's chain instead of training
     # it, e.g. firenet-3d-cpu=asyncevgs/e2v/weights/firenet_asyncevgs.pt (the shipped general network)
     stage_checkpoint: tuple[str, ...] = ()
-    scene_cache: Path | None = None  # presets on 3D-simulator scenes: keep the simulated scenes here and reuse them (one folder per scene and simulation setting)
+    scene_cache: Path | None = (
+        None  # presets on 3D-simulator scenes: keep the simulated scenes here and reuse them (one folder per scene and simulation setting)
+    )
 
     def run(self) -> int:
         from asyncevgs.e2v.training.presets import PRESETS
@@ -80,19 +110,33 @@ class Train:
         given = parse_stage_checkpoints(self.stage_checkpoint, chain)
         if self.preset in SOUPS:
             if self.iterations is not None or self.stop_after is not None:
-                raise InputError(f"--iterations and --stop-after do not apply to {self.preset}, a soup of fixed runs (asyncevgs/e2v/training/soup.py)")
+                raise InputError(
+                    f"--iterations and --stop-after do not apply to {self.preset}, a soup of fixed runs (asyncevgs/e2v/training/soup.py)"
+                )
             log = train_soup(SOUPS[self.preset], self.out, self.seed, self.threads, init_checkpoint=self.init_checkpoint, scene_cache=self.scene_cache,
                              stage_checkpoints=given, device=self.device)  # fmt: skip
-            print(f"trained a soup of {len(log['members'])} runs in {log['train_seconds']:.0f} s; held-out SSIM {log['val'][-1]['ssim']:.4f}; wrote {self.out / 'model.pt'}")
+            print(
+                f"trained a soup of {len(log['members'])} runs in {log['train_seconds']:.0f} s; held-out SSIM {log['val'][-1]['ssim']:.4f}; wrote {self.out / 'model.pt'}"
+            )
             return 0
         cfg = dataclasses.replace(PRESETS[self.preset], seed=self.seed, threads=self.threads, device=self.device)
         if self.iterations is not None:
             if self.iterations <= 0:
                 raise InputError(f"--iterations must be positive, got {self.iterations}")
             cfg = dataclasses.replace(cfg, iterations=self.iterations)
-        log = train(cfg, self.out, stop_after=self.stop_after, init_checkpoint=self.init_checkpoint, scene_cache=self.scene_cache, stage_checkpoints=given)
+        log = train(
+            cfg,
+            self.out,
+            stop_after=self.stop_after,
+            init_checkpoint=self.init_checkpoint,
+            scene_cache=self.scene_cache,
+            stage_checkpoints=given,
+        )
         v = log["val"][-1]
-        print(f"trained {cfg.arch} ({log['num_parameters']} parameters) in {log['train_seconds']:.0f} s; held-out SSIM {v['ssim']:.4f}; wrote {self.out / 'model.pt'}", file=sys.stdout)
+        print(
+            f"trained {cfg.arch} ({log['num_parameters']} parameters) in {log['train_seconds']:.0f} s; held-out SSIM {v['ssim']:.4f}; wrote {self.out / 'model.pt'}",
+            file=sys.stdout,
+        )
         return 0
 
 
@@ -117,5 +161,7 @@ class Average:
 
 
 COMMAND = (
-    Annotated[Run, tyro.conf.subcommand("run")] | Annotated[Train, tyro.conf.subcommand("train")] | Annotated[Average, tyro.conf.subcommand("average")]
+    Annotated[Run, tyro.conf.subcommand("run")]
+    | Annotated[Train, tyro.conf.subcommand("train")]
+    | Annotated[Average, tyro.conf.subcommand("average")]
 )

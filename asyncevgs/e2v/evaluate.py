@@ -29,7 +29,9 @@ def _check_times(times: np.ndarray) -> np.ndarray:
 
 
 @torch.no_grad()
-def reconstruct_learned(model: torch.nn.Module, events: Events, width: int, height: int, times: np.ndarray, events_per_window: int) -> np.ndarray:
+def reconstruct_learned(
+    model: torch.nn.Module, events: Events, width: int, height: int, times: np.ndarray, events_per_window: int
+) -> np.ndarray:
     """Network images at ``times`` [K] (us): float32 [K, H, W]. Events after times[-1] are unused;
     a time with no events since the last one repeats the previous image."""
     times = _check_times(times)

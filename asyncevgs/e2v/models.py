@@ -73,7 +73,16 @@ class _NormAct(nn.Module):
 class ConvLayer(_NormAct):
     """conv2d -> optional norm_layer -> activation (rpg_e2vid ``ConvLayer``)."""
 
-    def __init__(self, cin: int, cout: int, kernel_size: int, stride: int = 1, padding: int = 0, activation: str | None = "relu", norm: str | None = None):
+    def __init__(
+        self,
+        cin: int,
+        cout: int,
+        kernel_size: int,
+        stride: int = 1,
+        padding: int = 0,
+        activation: str | None = "relu",
+        norm: str | None = None,
+    ):
         super().__init__(cout, activation, norm)
         self.conv2d = nn.Conv2d(cin, cout, kernel_size, stride, padding, bias=self.norm != "BN")
 
@@ -84,9 +93,13 @@ class ConvLayer(_NormAct):
 class TransposedConvLayer(_NormAct):
     """Stride-2 transposed conv (output_padding 1, so H -> 2H) -> norm -> activation."""
 
-    def __init__(self, cin: int, cout: int, kernel_size: int, padding: int = 0, activation: str | None = "relu", norm: str | None = None):
+    def __init__(
+        self, cin: int, cout: int, kernel_size: int, padding: int = 0, activation: str | None = "relu", norm: str | None = None
+    ):
         super().__init__(cout, activation, norm)
-        self.transposed_conv2d = nn.ConvTranspose2d(cin, cout, kernel_size, stride=2, padding=padding, output_padding=1, bias=self.norm != "BN")
+        self.transposed_conv2d = nn.ConvTranspose2d(
+            cin, cout, kernel_size, stride=2, padding=padding, output_padding=1, bias=self.norm != "BN"
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self._finish(self.transposed_conv2d(x))
@@ -95,7 +108,16 @@ class TransposedConvLayer(_NormAct):
 class UpsampleConvLayer(_NormAct):
     """Bilinear x2 upsampling -> conv -> norm -> activation."""
 
-    def __init__(self, cin: int, cout: int, kernel_size: int, stride: int = 1, padding: int = 0, activation: str | None = "relu", norm: str | None = None):
+    def __init__(
+        self,
+        cin: int,
+        cout: int,
+        kernel_size: int,
+        stride: int = 1,
+        padding: int = 0,
+        activation: str | None = "relu",
+        norm: str | None = None,
+    ):
         super().__init__(cout, activation, norm)
         self.conv2d = nn.Conv2d(cin, cout, kernel_size, stride, padding, bias=self.norm != "BN")
 
@@ -149,7 +171,16 @@ class ConvGRU(nn.Module):
 class RecurrentConvLayer(nn.Module):
     """ConvLayer followed by a ConvLSTM or ConvGRU (the E2VID encoder)."""
 
-    def __init__(self, cin: int, cout: int, kernel_size: int = 3, stride: int = 1, padding: int = 0, recurrent_block_type: str = "convlstm", norm: str | None = None):
+    def __init__(
+        self,
+        cin: int,
+        cout: int,
+        kernel_size: int = 3,
+        stride: int = 1,
+        padding: int = 0,
+        recurrent_block_type: str = "convlstm",
+        norm: str | None = None,
+    ):
         super().__init__()
         if recurrent_block_type not in ("convlstm", "convgru"):
             raise InputError(f"unknown recurrent_block_type {recurrent_block_type!r} (convlstm | convgru)")
@@ -220,7 +251,9 @@ class FireNetConfig:
     base_num_channels: int = 16  # width of every layer
     kernel_size: int = 3  # head and ConvGRU kernels
     final_activation: str | None = None  # None as released; "sigmoid" for our trained weights
-    hpf_inputs: tuple[float, ...] = ()  # extra input channels: high-pass-filter states at these cutoffs, Hz (inputs.py); () as released
+    hpf_inputs: tuple[
+        float, ...
+    ] = ()  # extra input channels: high-pass-filter states at these cutoffs, Hz (inputs.py); () as released
     # residual output on the hpf inputs: the pre-activation image is a per-frame soft choice among the
     # scaled hpf states plus the network's correction (see FireNet); needs hpf_inputs. False as released
     hpf_skip: bool = False
@@ -327,7 +360,9 @@ class FireNet(nn.Module):
         super().__init__()
         self.cfg = cfg or FireNetConfig()
         c, k = self.cfg.base_num_channels, self.cfg.kernel_size
-        self._trunk_in = self.cfg.num_bins + (len(self.cfg.hpf_inputs) if self.cfg.trunk_hpf or not self.cfg.hpf_skip else 0)  # input channels the layers see
+        self._trunk_in = self.cfg.num_bins + (
+            len(self.cfg.hpf_inputs) if self.cfg.trunk_hpf or not self.cfg.hpf_skip else 0
+        )  # input channels the layers see
         self.head = ConvLayer(self._trunk_in, c, k, padding=k // 2)
         self.G1 = ConvGRU(c, c, k)
         self.R1 = ResidualBlock(c, c)

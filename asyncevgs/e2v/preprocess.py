@@ -82,7 +82,9 @@ def bilateral_reference(img: np.ndarray, radius: int, sigma_space: float, sigma_
             for dy in range(-radius, radius + 1):
                 for dx in range(-radius, radius + 1):
                     qi, qj = min(max(i + dy, 0), H - 1), min(max(j + dx, 0), W - 1)
-                    w = np.exp(-(dx * dx + dy * dy) / (2 * sigma_space**2) - (img[qi, qj] - img[i, j]) ** 2 / (2 * sigma_color**2))
+                    w = np.exp(
+                        -(dx * dx + dy * dy) / (2 * sigma_space**2) - (img[qi, qj] - img[i, j]) ** 2 / (2 * sigma_color**2)
+                    )
                     num += w * img[qi, qj]
                     den += w
             out[i, j] = num / den
@@ -145,7 +147,18 @@ def preprocess_frames(frames: np.ndarray, cfg: PreprocessConfig | None = None) -
     check_shape("frames", frames, ("N", "H", "W"))
     out = np.asarray(frames, dtype=np.float32)
     if cfg.bilateral:
-        out = np.stack([bilateral_filter(torch.from_numpy(np.ascontiguousarray(f)), cfg.radius, cfg.sigma_space, cfg.sigma_color).numpy() for f in out]) if len(out) else out
+        out = (
+            np.stack(
+                [
+                    bilateral_filter(
+                        torch.from_numpy(np.ascontiguousarray(f)), cfg.radius, cfg.sigma_space, cfg.sigma_color
+                    ).numpy()
+                    for f in out
+                ]
+            )
+            if len(out)
+            else out
+        )
     if cfg.balance == "affine":
         out = balance_affine(out, cfg.lo_pct, cfg.hi_pct)
     elif cfg.balance == "histogram":

@@ -52,7 +52,9 @@ class E2VRunConfig:
     network: Network = "auto"  # method "learned": shipped network; auto: the noise gate picks general or clean per stream
     gate: GateConfig = field(default_factory=GateConfig)  # noise gate settings (network "auto")
     clean_flips: bool = True  # the clean network runs as a 4-way mirror ensemble (ensemble.py): sharper, 4x its time
-    clean_fusion: FusionConfig = field(default_factory=FusionConfig)  # slow-filter share blended into the clean network's frames (fusion.py)
+    clean_fusion: FusionConfig = field(
+        default_factory=FusionConfig
+    )  # slow-filter share blended into the clean network's frames (fusion.py)
     num_frames: int | None = None  # frames to write; None: scene's RGB count, or every window for a file
     window_us: int | None = None  # duration windows of this length (else count windows)
     events_per_window: int | None = None  # count windows of this size (default 0.35 W H, smaller if needed for num_frames)
@@ -174,7 +176,11 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         else:
             per = cfg.events_per_window
             if per is None:
-                per = count_for_num_frames(n_total, num_frames, W, H) if num_frames is not None else WindowSpec().resolved_count(W, H)
+                per = (
+                    count_for_num_frames(n_total, num_frames, W, H)
+                    if num_frames is not None
+                    else WindowSpec().resolved_count(W, H)
+                )
             spec = WindowSpec("count", events_per_window=int(per))
             n_windows = math.ceil(n_total / int(per))
         keep = set(frame_schedule(n_windows, num_frames).tolist())
@@ -182,7 +188,9 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         t_init = t_first if t_first is not None else 0
         c_scene = contrast if contrast is not None else 0.2  # a filter's log step unless one is given
         if cfg.method == "hpf":
-            hpf = HighPassFilter(W, H, cfg.hpf_cutoff_hz, cfg.hpf_contrast if cfg.hpf_contrast is not None else c_scene, t_init=t_init)
+            hpf = HighPassFilter(
+                W, H, cfg.hpf_cutoff_hz, cfg.hpf_contrast if cfg.hpf_contrast is not None else c_scene, t_init=t_init
+            )
         elif cfg.method == "learned" and which == "clean" and cfg.clean_fusion.weight > 0:
             fc = cfg.clean_fusion
             fusion = HighPassFilter(W, H, fc.cutoff_hz, fc.contrast if fc.contrast is not None else c_scene, t_init=t_init)
@@ -231,7 +239,9 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         "weights": shipped_path(which).name if cfg.method == "learned" else (str(cfg.checkpoint) if cfg.checkpoint else None),
         "noise_gate": None if gate is None else {**dataclasses.asdict(gate), "threshold": cfg.gate.threshold},
         "ensemble": "flips" if isinstance(model, FlipEnsemble) else None,
-        "fusion": None if fusion is None else {"weight": cfg.clean_fusion.weight, "cutoff_hz": cfg.clean_fusion.cutoff_hz, "contrast": fusion.contrast},
+        "fusion": None
+        if fusion is None
+        else {"weight": cfg.clean_fusion.weight, "cutoff_hz": cfg.clean_fusion.cutoff_hz, "contrast": fusion.contrast},
         "events": str(ev_path),
         "width": W,
         "height": H,

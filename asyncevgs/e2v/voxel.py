@@ -91,7 +91,9 @@ class WindowSpec:
         return max(1, int(round(DEFAULT_EVENTS_PER_PIXEL * width * height)))
 
 
-def iter_windows(chunks: Iterator[Events], spec: WindowSpec, width: int, height: int, t_start: int | None = None) -> Iterator[tuple[Events, int, int]]:
+def iter_windows(
+    chunks: Iterator[Events], spec: WindowSpec, width: int, height: int, t_start: int | None = None
+) -> Iterator[tuple[Events, int, int]]:
     """Cut an event stream (an iterator of sorted batches, any size) into consecutive windows.
 
     Yields (events, t0_us, t1_us) with the window covering [t0, t1); in count mode t1 is one past the

@@ -41,8 +41,10 @@ class Eval:
             cfg.refine_steps = self.refine_steps
         m = evaluate_run(self.run_dir, self.scene, cfg, progress=not self.no_progress)
         lp = "n/a" if m["lpips"] is None else f"{m['lpips']:.4f}"
-        print(f"{m['method']}: PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.4f}, LPIPS {lp} on {len(m['views'])} test views "
-              f"(before pose refinement: {m['psnr_aligned']:.2f} dB / {m['ssim_aligned']:.4f}); wrote {self.run_dir / 'metrics.json'}")
+        print(
+            f"{m['method']}: PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.4f}, LPIPS {lp} on {len(m['views'])} test views "
+            f"(before pose refinement: {m['psnr_aligned']:.2f} dB / {m['ssim_aligned']:.4f}); wrote {self.run_dir / 'metrics.json'}"
+        )
         if m["lpips"] is None:
             print(f"  LPIPS: {m['lpips_reason']}")
         return 0

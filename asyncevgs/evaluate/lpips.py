@@ -153,7 +153,8 @@ def _search() -> tuple[Path | None, Path | None, str, str]:
 
 def _reason(missing: list[str]) -> str:
     return (
-        "LPIPS weights not found: " + "; ".join(missing)
+        "LPIPS weights not found: "
+        + "; ".join(missing)
         + f". Put {ALEXNET_FILE} (torchvision) and {LIN_FILE} (lpips weights/v0.1) in $ASYNCEVGS_LPIPS_DIR."
     )
 
@@ -182,7 +183,9 @@ def _read_state(path: Path) -> Mapping[str, Tensor]:
     return state
 
 
-def _check_state(path: Path, state: Mapping[str, Tensor], want: dict[str, tuple[int, ...]], ignore: str | None) -> dict[str, Tensor]:
+def _check_state(
+    path: Path, state: Mapping[str, Tensor], want: dict[str, tuple[int, ...]], ignore: str | None
+) -> dict[str, Tensor]:
     keys = {k for k in state if not (ignore and k.startswith(ignore))}
     missing, extra = sorted(set(want) - keys), sorted(keys - set(want))
     if missing or extra:

@@ -83,8 +83,9 @@ def refine_pose(params, sh_degree, T0: Tensor, K: Tensor, target: Tensor, scale:
     H, W = target.shape[:2]
     xi = torch.zeros(6, dtype=T0.dtype, device=T0.device, requires_grad=True)
     opt = torch.optim.Adam([xi], lr=1.0)  # per-component rates enter through lr_scale
-    lr_scale = torch.tensor([cfg.refine_lr_rotation] * 3 + [cfg.refine_lr_translation * scale] * 3,
-                            dtype=T0.dtype, device=T0.device)
+    lr_scale = torch.tensor(
+        [cfg.refine_lr_rotation] * 3 + [cfg.refine_lr_translation * scale] * 3, dtype=T0.dtype, device=T0.device
+    )
     frozen = {k: v.detach() for k, v in params.items()}
     best = (float("inf"), T0)
     for i in range(cfg.refine_steps + 1):
@@ -103,7 +104,9 @@ def refine_pose(params, sh_degree, T0: Tensor, K: Tensor, target: Tensor, scale:
     return best[1], best[0]
 
 
-def evaluate_run(run_dir: str | Path, scene_dir: str | Path, cfg: EvalConfig | None = None, progress: bool = True) -> dict[str, Any]:
+def evaluate_run(
+    run_dir: str | Path, scene_dir: str | Path, cfg: EvalConfig | None = None, progress: bool = True
+) -> dict[str, Any]:
     """Score RUN on SCENE's test views; writes RUN/metrics.json and RUN/eval/ and returns the metrics."""
     from tqdm import tqdm
 
@@ -163,9 +166,14 @@ def evaluate_run(run_dir: str | Path, scene_dir: str | Path, cfg: EvalConfig | N
         T_ref = refine_pose(params, sh_degree, T_al, K, target.to(dev), scale, cfg)[0] if cfg.refine_steps else T_al
         with torch.no_grad():
             img = render(params, sh_degree, T_ref, K, W, H).clamp(0, 1).cpu()
-        v = {"name": f["name"], "psnr": psnr(img, target), "ssim": ssim(img, target),
-             "psnr_aligned": psnr(img_al, target), "ssim_aligned": ssim(img_al, target),
-             "lpips": None if lp_model is None else lpips_value(lp_model, img, target)}
+        v = {
+            "name": f["name"],
+            "psnr": psnr(img, target),
+            "ssim": ssim(img, target),
+            "psnr_aligned": psnr(img_al, target),
+            "ssim_aligned": ssim(img_al, target),
+            "lpips": None if lp_model is None else lpips_value(lp_model, img, target),
+        }
         views.append(v)
         stem = f["name"].replace("/", "_")
         write_image(run / "eval" / f"{stem}.png", (img.numpy() * 255 + 0.5).astype(np.uint8))
@@ -176,15 +184,27 @@ def evaluate_run(run_dir: str | Path, scene_dir: str | Path, cfg: EvalConfig | N
         return float(np.mean(vals)) if vals else None
 
     metrics = {
-        "psnr": mean("psnr"), "ssim": mean("ssim"), "lpips": mean("lpips"), "lpips_reason": lp_reason,
-        "psnr_aligned": mean("psnr_aligned"), "ssim_aligned": mean("ssim_aligned"), "views": views,
-        "method": run_cfg.get("method"), "train_seconds": summary.get("train_seconds"),
-        "num_gaussians": summary.get("num_gaussians"), "steps": summary.get("steps"),
+        "psnr": mean("psnr"),
+        "ssim": mean("ssim"),
+        "lpips": mean("lpips"),
+        "lpips_reason": lp_reason,
+        "psnr_aligned": mean("psnr_aligned"),
+        "ssim_aligned": mean("ssim_aligned"),
+        "views": views,
+        "method": run_cfg.get("method"),
+        "train_seconds": summary.get("train_seconds"),
+        "num_gaussians": summary.get("num_gaussians"),
+        "steps": summary.get("steps"),
         "complete": summary.get("complete"),
         "protocol": {
-            "alignment": "sim3 on training RGB cameras (centres + rotations)", "sim3": sim.to_json(),
-            "aligned_on": len(gt_train), "test_views": len(tests), "resolution": [W, H], "downscale": factor,
-            "test_pose_refinement": asdict(cfg), "ssim": "11x11 Gaussian (sigma 1.5), valid, display values",
+            "alignment": "sim3 on training RGB cameras (centres + rotations)",
+            "sim3": sim.to_json(),
+            "aligned_on": len(gt_train),
+            "test_views": len(tests),
+            "resolution": [W, H],
+            "downscale": factor,
+            "test_pose_refinement": asdict(cfg),
+            "ssim": "11x11 Gaussian (sigma 1.5), valid, display values",
         },
         "eval_seconds": round(time.perf_counter() - t0, 2),
     }

@@ -74,7 +74,15 @@ def parse_lines(buf, seconds):
         pv, i, ok3 = _field(buf, i, nb, False)
         while i < nb and (buf[i] == 32 or buf[i] == 9 or buf[i] == 13):
             i += 1
-        if not (ok0 and ok1 and ok2 and ok3) or (i < nb and buf[i] != 10) or xv < 0 or yv < 0 or xv > 65535 or yv > 65535 or n >= cap:
+        if (
+            not (ok0 and ok1 and ok2 and ok3)
+            or (i < nb and buf[i] != 10)
+            or xv < 0
+            or yv < 0
+            or xv > 65535
+            or yv > 65535
+            or n >= cap
+        ):
             return x[:n], y[:n], t[:n], p[:n], n, line
         x[n] = xv
         y[n] = yv

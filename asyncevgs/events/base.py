@@ -86,7 +86,9 @@ class Triggers:
     def concatenate(parts: list[Triggers]) -> Triggers:
         if not parts:
             return Triggers()
-        return Triggers(np.concatenate([p.t for p in parts]), np.concatenate([p.value for p in parts]), np.concatenate([p.id for p in parts]))
+        return Triggers(
+            np.concatenate([p.t for p in parts]), np.concatenate([p.value for p in parts]), np.concatenate([p.id for p in parts])
+        )
 
 
 class EventReader(abc.ABC):
@@ -154,8 +156,13 @@ class EventReader(abc.ABC):
         from asyncevgs.events._check import BAD_ORDER, BAD_X, OK, first_violation
 
         kind, i = first_violation(
-            ev.x, ev.y, ev.t, self.width or 0, self.height or 0,
-            -(1 << 62) if last_t is None else last_t, self.check_order,
+            ev.x,
+            ev.y,
+            ev.t,
+            self.width or 0,
+            self.height or 0,
+            -(1 << 62) if last_t is None else last_t,
+            self.check_order,
         )
         if kind == OK:
             return
@@ -169,7 +176,9 @@ class EventReader(abc.ABC):
         axis, val = ("x", int(ev.x[i])) if kind == BAD_X else ("y", int(ev.y[i]))
         raise InputError(f"event {seen + i} has {axis}={val} outside the {self.width}x{self.height} sensor", self.path)
 
-    def chunks(self, n: int | None = None, dt_us: int | None = None, t0: int | None = None, t1: int | None = None) -> Iterator[Events]:
+    def chunks(
+        self, n: int | None = None, dt_us: int | None = None, t0: int | None = None, t1: int | None = None
+    ) -> Iterator[Events]:
         """Iterate events in batches of exactly ``n`` events (last one shorter) or in consecutive
         windows of ``dt_us`` microseconds aligned at ``t0`` (default: first event), optionally limited to
         ``[t0, t1)``. With neither ``n`` nor ``dt_us``, batches are the decoder's natural size."""

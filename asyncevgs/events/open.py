@@ -45,15 +45,11 @@ def sniff_format(path: str | Path) -> str:
     if head.startswith(b"%"):
         return "dat" if suffix == "dat" else "raw"
     if suffix is None:
-        raise InputError(
-            f"unknown event file type {path.suffix!r} (known: {', '.join(sorted(EVENT_SUFFIXES))})", path
-        )
+        raise InputError(f"unknown event file type {path.suffix!r} (known: {', '.join(sorted(EVENT_SUFFIXES))})", path)
     return suffix
 
 
-def open_events(
-    path: str | Path, width: int | None = None, height: int | None = None, format: Format = "auto"
-) -> EventReader:
+def open_events(path: str | Path, width: int | None = None, height: int | None = None, format: Format = "auto") -> EventReader:
     """Open an event file of any supported format. ``width``/``height`` supply the sensor size where
     the file does not state it; where it does, they must agree with it (InputError otherwise). Stages
     that also know a scene.json use ``asyncevgs.events.size.resolve_sensor_size`` first."""

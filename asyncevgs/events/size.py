@@ -69,7 +69,9 @@ def resolve_sensor_size(
     return settle_size(event_path, header, given, scene, default, required=required, fmt=fmt)
 
 
-def scene_sensor_size(scene: Scene, width: int | None = None, height: int | None = None, *, required: bool = True) -> SensorSize | None:
+def scene_sensor_size(
+    scene: Scene, width: int | None = None, height: int | None = None, *, required: bool = True
+) -> SensorSize | None:
     """``resolve_sensor_size`` of a loaded scene folder's event file and scene.json."""
     if scene.events is None:
         raise InputError("scene folder has no events.<ext> file", scene.root)

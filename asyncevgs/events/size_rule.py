@@ -55,7 +55,10 @@ def _pair(w: Any, h: Any, what: str, path: str | Path | None) -> tuple[int, int]
     if w is None and h is None:
         return None
     if w is None or h is None:
-        raise SensorSizeError(f"{what} gives {'width' if h is None else 'height'} without {'height' if h is None else 'width'}: give both or neither", path)
+        raise SensorSizeError(
+            f"{what} gives {'width' if h is None else 'height'} without {'height' if h is None else 'width'}: give both or neither",
+            path,
+        )
     out = []
     for name, v in (("width", w), ("height", h)):
         if isinstance(v, bool) or not hasattr(v, "__index__"):  # ints, numpy ints; not floats or strings
@@ -102,7 +105,9 @@ def settle_size(
         return SensorSize(w, h, "assumed")
     if required:
         what = f"the {fmt} file" if fmt else "the file"
-        raise SensorSizeError(f"sensor size unknown: {what} does not state it and the format has no default; {HOW_TO_STATE}", path)
+        raise SensorSizeError(
+            f"sensor size unknown: {what} does not state it and the format has no default; {HOW_TO_STATE}", path
+        )
     return None
 
 

@@ -71,8 +71,22 @@ def event_info(
         fmt, w, h = r.format, r.width, r.height
     dur = (t_max - t_min) / 1e6 if count else 0.0
     return EventInfo(
-        str(path), fmt, w, h, count, t_min, t_max, sum_t, sum_x, sum_y, n_on, n_tr, dur,
-        count / dur / 1e6 if dur > 0 else 0.0, n_on / count if count else 0.0, None if size is None else size.source,
+        str(path),
+        fmt,
+        w,
+        h,
+        count,
+        t_min,
+        t_max,
+        sum_t,
+        sum_x,
+        sum_y,
+        n_on,
+        n_tr,
+        dur,
+        count / dur / 1e6 if dur > 0 else 0.0,
+        n_on / count if count else 0.0,
+        None if size is None else size.source,
     )
 
 

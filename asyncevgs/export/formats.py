@@ -80,9 +80,7 @@ def _nerfstudio(run: RunFolder, target: Path, cfg: ExportConfig) -> dict[str, An
             if any(f["camera"] == "rgb" for f in frames if f["name"] in missing)
             else "poses folder (summary.json's poses_dir)"
         )
-        raise InputError(
-            f"cannot locate the images of {len(missing)} camera(s) ({missing[0]}, ...): unknown {where}", run.root
-        )
+        raise InputError(f"cannot locate the images of {len(missing)} camera(s) ({missing[0]}, ...): unknown {where}", run.root)
     base = target.parent.resolve()
     obj = transforms_json(frames, paths, base)
     write_json(target, obj)

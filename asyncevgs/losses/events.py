@@ -29,8 +29,13 @@ def to_gray(render: Tensor) -> Tensor:
     return (render * w).sum(-1, keepdim=True)
 
 
-def event_loss(render_start: Tensor, render_end: Tensor, event_counts: Tensor, contrast: float | Tensor = DEFAULT_CONTRAST,
-               mask: Tensor | None = None) -> Tensor:
+def event_loss(
+    render_start: Tensor,
+    render_end: Tensor,
+    event_counts: Tensor,
+    contrast: float | Tensor = DEFAULT_CONTRAST,
+    mask: Tensor | None = None,
+) -> Tensor:
     """L_evs for a batch of event-view pairs; a scalar.
 
     render_start, render_end: [B, H, W, C] renders (C = 3 or 1, linear, >= 0) at t_s and t_e;

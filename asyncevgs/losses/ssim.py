@@ -79,9 +79,7 @@ def ssim_map(
     g = gaussian_window(window_size, sigma, dtype=x.dtype, device=x.device)
     if padding == "valid":
         if dims["H"] < window_size or dims["W"] < window_size:
-            raise ShapeError(
-                f"ssim_map: valid SSIM needs H, W >= window_size = {window_size}, got {dims['H']} x {dims['W']}"
-            )
+            raise ShapeError(f"ssim_map: valid SSIM needs H, W >= window_size = {window_size}, got {dims['H']} x {dims['W']}")
         pad = 0
     else:
         pad = window_size // 2

@@ -101,8 +101,13 @@ def confidence(event_frame: Tensor, cfg: StructureConfig = StructureConfig()) ->
     return w.permute(0, 2, 3, 1)
 
 
-def structure_loss(render: Tensor, event_frame: Tensor, weight: Tensor | None = None,
-                   cfg: StructureConfig = StructureConfig(), event_structure: Tensor | None = None) -> Tensor:
+def structure_loss(
+    render: Tensor,
+    event_frame: Tensor,
+    weight: Tensor | None = None,
+    cfg: StructureConfig = StructureConfig(),
+    event_structure: Tensor | None = None,
+) -> Tensor:
     """L_struct of renders [B, H, W, C] (RGB or gray) against E2V frames [B, H, W, 1]; a scalar.
 
     weight: W [B, H, W, 1] (computed from the event frame when None; pass it to reuse a cached one);

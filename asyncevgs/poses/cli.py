@@ -71,10 +71,14 @@ class Poses:
         extra = ""
         if rep.get("rig"):
             r = rep["rig"]
-            extra = (f"; rig: {r['n_inliers']}/{r['n_frames']} RGB frames fit, residual {r['residual_rotation_deg_median']:.2f} deg"
-                     f" / {r['residual_centre_pct_median']:.2f} % of the trajectory")
-        print(f"wrote {self.out} ({rep['backend']}): RGB {reg['rgb'][0]}/{reg['rgb'][1]}, event {reg['event'][0]}/{reg['event'][1]}, "
-              f"{pts.get('n_points', '?')} points ({pts.get('method', '?')}), {rep['seconds']:.1f} s{extra}")
+            extra = (
+                f"; rig: {r['n_inliers']}/{r['n_frames']} RGB frames fit, residual {r['residual_rotation_deg_median']:.2f} deg"
+                f" / {r['residual_centre_pct_median']:.2f} % of the trajectory"
+            )
+        print(
+            f"wrote {self.out} ({rep['backend']}): RGB {reg['rgb'][0]}/{reg['rgb'][1]}, event {reg['event'][0]}/{reg['event'][1]}, "
+            f"{pts.get('n_points', '?')} points ({pts.get('method', '?')}), {rep['seconds']:.1f} s{extra}"
+        )
         return 0
 
 

@@ -77,7 +77,9 @@ class EstimateConfig:
     refine_rgb: bool = True  # stage 4: PnP refinement of the rig-placed RGB frames
     cubic_trajectory: bool = True  # the event trajectory between frames: cubic splines (else slerp + linear)
     link_rgb_sfm: bool = False  # no RGB frame matches an event frame: RGB-only SfM linked by the rig (off: see README)
-    keep_pnp: bool = False  # stage 4: keep an RGB frame's PnP pose where it agrees with the rig model (measured worse: see README)
+    keep_pnp: bool = (
+        False  # stage 4: keep an RGB frame's PnP pose where it agrees with the rig model (measured worse: see README)
+    )
     guided_max_error_px: float = 6.0  # stage 4: guided matching around the predicted epipolar lines (0: off)
     max_features: int = 4096  # SIFT features per image
     n_sampled: int = 20_000  # points sampled in the common view when triangulation finds too few
@@ -88,8 +90,14 @@ def _known_K(scene: Scene, cam: str) -> np.ndarray | None:
     if "K" not in c:
         return None
     K = np.asarray(c["K"], np.float64) if isinstance(c["K"], list) else None
-    if K is None or K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0 \
-            or not np.allclose(K[2], [0, 0, 1]):
+    if (
+        K is None
+        or K.shape != (3, 3)
+        or not np.isfinite(K).all()
+        or K[0, 0] <= 0
+        or K[1, 1] <= 0
+        or not np.allclose(K[2], [0, 0, 1])
+    ):
         raise InputError(f"scene.json: '{cam}_camera.K' must be a 3x3 pinhole matrix, got {c['K']!r}", scene.root / "scene.json")
     return K
 
@@ -107,8 +115,10 @@ def rgb_times_us(scene: Scene) -> tuple[np.ndarray, dict[str, np.ndarray], str]:
         if all(isinstance(e, (int, float)) and e > 0 for e in exp):
             at = rc.get("t_s_at", "exposure_mid")
             if at not in ("exposure_mid", "exposure_start"):
-                raise InputError(f"scene.json: 'rgb_camera.t_s_at' must be exposure_mid or exposure_start, got {at!r}",
-                                 scene.root / "scene.json")
+                raise InputError(
+                    f"scene.json: 'rgb_camera.t_s_at' must be exposure_mid or exposure_start, got {at!r}",
+                    scene.root / "scene.json",
+                )
             half = 0.5e6 * np.array(exp, np.float64)
             alt = {"exposure_start": t - half} if at == "exposure_mid" else {"exposure_mid": t + half}
         if np.any(np.diff(t) <= 0):
@@ -117,8 +127,10 @@ def rgb_times_us(scene: Scene) -> tuple[np.ndarray, dict[str, np.ndarray], str]:
     fps = rc.get("fps")
     if isinstance(fps, (int, float)) and fps > 0:
         return np.arange(len(rels)) * 1e6 / fps, {}, "fps"
-    raise InputError("the rig backend needs RGB frame times: scene.json rgb_camera.frames[].t_s "
-                     "(or at least rgb_camera.fps)", scene.root / "scene.json")
+    raise InputError(
+        "the rig backend needs RGB frame times: scene.json rgb_camera.frames[].t_s (or at least rgb_camera.fps)",
+        scene.root / "scene.json",
+    )
 
 
 def _image_size(path: Path) -> tuple[int, int]:
@@ -149,8 +161,9 @@ class _Inputs:
         rw, rh = _image_size(scene.rgb[0])
         self.rgb = [SfmImage(f"rgb/{p.stem}", p, "rgb", rw, rh) for p in scene.rgb]
         self.rgb_files = [p.relative_to(scene.root).as_posix() for p in scene.rgb]
-        self.event = [SfmImage(f"event/{Path(e['file']).stem}", self.frames_dir / e["file"], "event", ew, eh)
-                      for e in self.entries]
+        self.event = [
+            SfmImage(f"event/{Path(e['file']).stem}", self.frames_dir / e["file"], "event", ew, eh) for e in self.entries
+        ]
         if len({e.name for e in self.event}) != len(self.event):
             raise InputError("E2V frame file names must be unique", self.frames_dir / "frames.json")
         self.t_event = np.array([e["t_us"] for e in self.entries], np.float64)
@@ -182,12 +195,19 @@ def _rig(inp: _Inputs, ws: Workspace, cfg: EstimateConfig, report: dict[str, Any
         if m2 is not None and (m is None or len(m2.poses) > len(m.poses)):
             m = m2
     if m is None or len(m.poses) < 3:
-        raise InputError(f"rig: SfM on the event frames registered {0 if m is None else len(m.poses)} of "
-                         f"{len(ev_names)} frames; need at least 3", inp.frames_dir)
+        raise InputError(
+            f"rig: SfM on the event frames registered {0 if m is None else len(m.poses)} of "
+            f"{len(ev_names)} frames; need at least 3",
+            inp.frames_dir,
+        )
     reg = [i for i, n in enumerate(ev_names) if n in m.poses]
     dt = float(np.median(np.diff(inp.t_event)))
-    traj = Trajectory(inp.t_event[reg], np.array([m.poses[ev_names[i]] for i in reg]),
-                      max_extrapolate_us=cfg.max_extrapolate_frames * dt, cubic=cfg.cubic_trajectory)
+    traj = Trajectory(
+        inp.t_event[reg],
+        np.array([m.poses[ev_names[i]] for i in reg]),
+        max_extrapolate_us=cfg.max_extrapolate_frames * dt,
+        cubic=cfg.cubic_trajectory,
+    )
     poses: dict[str, np.ndarray] = {}
     placed: dict[str, str] = {}
     for i, n in enumerate(ev_names):
@@ -209,11 +229,13 @@ def _rig(inp: _Inputs, ws: Workspace, cfg: EstimateConfig, report: dict[str, Any
     if len(loc) < 3 and cfg.link_rgb_sfm:
         loc = _link_rgb_sfm(inp, ws, traj, t_rgb, cfg, report)
     if len(loc) < 3:
-        raise InputError(f"rig: only {len(loc)} of {len(rgb_names)} RGB frames register against the event-frame map "
-                         "(need 3 to fit the rig); no poses written", inp.scene.root)
+        raise InputError(
+            f"rig: only {len(loc)} of {len(rgb_names)} RGB frames register against the event-frame map "
+            "(need 3 to fit the rig); no poses written",
+            inp.scene.root,
+        )
     idx = [rgb_names.index(n) for n in loc]
-    fit = fit_rig(t_rgb[idx], np.array([loc[n][0] for n in loc]), traj,
-                  {k: v[idx] for k, v in alt.items()})
+    fit = fit_rig(t_rgb[idx], np.array([loc[n][0] for n in loc]), traj, {k: v[idx] for k, v in alt.items()})
     t_used = t_rgb if fit.times == "as_given" else alt[fit.times]
     placed_T, inside = fit.place(traj, t_used)
     n_pnp = 0
@@ -262,8 +284,9 @@ def _rig(inp: _Inputs, ws: Workspace, cfg: EstimateConfig, report: dict[str, Any
     return poses, K, placed, fit
 
 
-def _link_rgb_sfm(inp: _Inputs, ws: Workspace, traj: Trajectory, t_rgb: np.ndarray, cfg: EstimateConfig,
-                  report: dict[str, Any]) -> dict:
+def _link_rgb_sfm(
+    inp: _Inputs, ws: Workspace, traj: Trajectory, t_rgb: np.ndarray, cfg: EstimateConfig, report: dict[str, Any]
+) -> dict:
     """Where no RGB frame matches an event frame: SfM on the RGB frames alone, linked to the event
     trajectory by the rig (rig.align_sequence: rotation speeds give the clock, hand-eye the rest).
     Returns name -> (camera_from_world in the event map's world, info) for the linked frames."""
@@ -295,8 +318,10 @@ def _pose_difference(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
 def _colmap(inp: _Inputs, ws: Workspace, cfg: EstimateConfig, report: dict[str, Any]) -> tuple[dict, dict, dict]:
     """The joint-set COLMAP baseline: registered frames only."""
     nr, ne = len(inp.rgb), len(inp.event)
-    order = sorted([(i / max(nr - 1, 1), 0, r.name) for i, r in enumerate(inp.rgb)] +
-                   [(i / max(ne - 1, 1), 1, e.name) for i, e in enumerate(inp.event)])
+    order = sorted(
+        [(i / max(nr - 1, 1), 0, r.name) for i, r in enumerate(inp.rgb)]
+        + [(i / max(ne - 1, 1), 1, e.name) for i, e in enumerate(inp.event)]
+    )
     names = [o[2] for o in order]
     ws.match(sequential_pairs(names, cfg.overlap))
     m = ws.map(names)
@@ -306,8 +331,15 @@ def _colmap(inp: _Inputs, ws: Workspace, cfg: EstimateConfig, report: dict[str, 
     return dict(m.poses), dict(m.K), {n: "sfm" for n in m.poses}
 
 
-def estimate_poses(scene_dir: str | Path, frames_dir: str | Path, out: str | Path, backend: str = "auto", seed: int = 0,
-                   overwrite: bool = False, cfg: EstimateConfig | None = None) -> dict[str, Any]:
+def estimate_poses(
+    scene_dir: str | Path,
+    frames_dir: str | Path,
+    out: str | Path,
+    backend: str = "auto",
+    seed: int = 0,
+    overwrite: bool = False,
+    cfg: EstimateConfig | None = None,
+) -> dict[str, Any]:
     """Write a poses folder with the ``rig``, ``colmap`` or ``auto`` backend; returns report.json.
 
     Nothing is written when the backend fails (InputError, one line); an existing ``out`` is
@@ -326,9 +358,14 @@ def estimate_poses(scene_dir: str | Path, frames_dir: str | Path, out: str | Pat
     scene = load_scene(scene_dir)
     out = check_out(out, scene.root, overwrite)
     inp = _Inputs(scene, frames_dir)
-    report: dict[str, Any] = {"backend": backend, "scene": str(scene.root), "frames": str(inp.frames_dir), "seed": seed,
-                              "config": asdict(cfg), "intrinsics": {c: ("scene.json" if k is not None else "estimated")
-                                                                    for c, k in inp.K.items()}}
+    report: dict[str, Any] = {
+        "backend": backend,
+        "scene": str(scene.root),
+        "frames": str(inp.frames_dir),
+        "seed": seed,
+        "config": asdict(cfg),
+        "intrinsics": {c: ("scene.json" if k is not None else "estimated") for c, k in inp.K.items()},
+    }
     with tempfile.TemporaryDirectory(prefix="asyncevgs-poses-") as work:
         ws = Workspace(inp.event + inp.rgb, work, inp.K, seed=seed, max_features=cfg.max_features)
         ran, fit = backend, None
@@ -358,8 +395,17 @@ def estimate_poses(scene_dir: str | Path, frames_dir: str | Path, out: str | Pat
                 rel = f"event_frames/{Path(ent['file']).name}"
                 frames.append(camera_entry(e.name, "event", K["event"], poses[e.name], e.width, e.height, rel, ent["t_us"]))
                 ev_out.append((e.path, rel))
-        views = [PointView(f["name"], inp.scene.root / f["file"] if f["camera"] == "rgb" else inp.frames_dir / Path(f["file"]).name,
-                           np.asarray(f["K"]), np.asarray(f["camera_from_world"]), f["width"], f["height"]) for f in frames]
+        views = [
+            PointView(
+                f["name"],
+                inp.scene.root / f["file"] if f["camera"] == "rgb" else inp.frames_dir / Path(f["file"]).name,
+                np.asarray(f["K"]),
+                np.asarray(f["camera_from_world"]),
+                f["width"],
+                f["height"],
+            )
+            for f in frames
+        ]
         if pc is None or len(pc) < 50:
             pc = sample_common_view(views, cfg.n_sampled, seed)
             pts_rep["method"] = "sampled"
@@ -370,16 +416,22 @@ def estimate_poses(scene_dir: str | Path, frames_dir: str | Path, out: str | Pat
             rgb, seen = colour_by_projection(pc.xyz[gray], [v for v, f in zip(views, frames) if f["camera"] == "rgb"])
             idx = np.flatnonzero(gray)[seen]
             pc.rgb[idx] = rgb[seen]
-            pts_rep.update(n_coloured_by_rgb_track=int((~gray).sum()), n_coloured_by_projection=len(idx),
-                           n_gray=int(gray.sum() - len(idx)))
+            pts_rep.update(
+                n_coloured_by_rgb_track=int((~gray).sum()), n_coloured_by_projection=len(idx), n_gray=int(gray.sum() - len(idx))
+            )
         pts_rep["n_points"] = len(pc)
         n_rgb_reg = sum(1 for r in inp.rgb if r.name in poses)
         n_ev_reg = sum(1 for e in inp.event if e.name in poses)
         report.update(
             registered={"rgb": [n_rgb_reg, len(inp.rgb)], "event": [n_ev_reg, len(inp.event)]},
-            placed_by=placed, reprojection_px=pts_rep.get("median_reproj_px"), points=pts_rep,
-            timing=dict(ws.timing), rgb_frames=len(inp.rgb), rgb_registered=n_rgb_reg,
-            event_frames=len(inp.event), event_registered=n_ev_reg,
+            placed_by=placed,
+            reprojection_px=pts_rep.get("median_reproj_px"),
+            points=pts_rep,
+            timing=dict(ws.timing),
+            rgb_frames=len(inp.rgb),
+            rgb_registered=n_rgb_reg,
+            event_frames=len(inp.event),
+            event_registered=n_ev_reg,
         )
         if n_rgb_reg < len(inp.rgb):
             log.warning("%s: %d of %d RGB frames have no pose and are left out", ran, len(inp.rgb) - n_rgb_reg, len(inp.rgb))
@@ -390,16 +442,30 @@ def estimate_poses(scene_dir: str | Path, frames_dir: str | Path, out: str | Pat
             write_json(tmp / "cameras.json", frames)
             write_points_ply(tmp / "points.ply", pc)
             if fit is not None:
-                write_json(tmp / "rig.json", {"event_from_rgb": fit.event_from_rgb.tolist(),
-                                              "clock": {"a": fit.a, "b": fit.b}, "rgb_times": fit.times,
-                                              "units": "output world (the event-frame SfM's scale)"})
+                write_json(
+                    tmp / "rig.json",
+                    {
+                        "event_from_rgb": fit.event_from_rgb.tolist(),
+                        "clock": {"a": fit.a, "b": fit.b},
+                        "rgb_times": fit.times,
+                        "units": "output world (the event-frame SfM's scale)",
+                    },
+                )
             report["seconds"] = round(time.perf_counter() - t_start, 2)
             write_json(tmp / "report.json", report)
     return report
 
 
-def vggt_poses(scene_dir: str | Path, frames_dir: str | Path, out: str | Path, checkpoint: str | Path | None = None,
-               device: str = "cpu", seed: int = 0, overwrite: bool = False, max_frames: int | None = None) -> dict[str, Any]:
+def vggt_poses(
+    scene_dir: str | Path,
+    frames_dir: str | Path,
+    out: str | Path,
+    checkpoint: str | Path | None = None,
+    device: str = "cpu",
+    seed: int = 0,
+    overwrite: bool = False,
+    max_frames: int | None = None,
+) -> dict[str, Any]:
     """Write a poses folder with the official VGGT on the joint set (:mod:`asyncevgs.poses.vggt`):
     one forward pass over every RGB and event frame, intrinsics from VGGT (scene.json's K is not
     imposed: VGGT predicts its own). Needs the ``vggt`` package and a local checkpoint."""
@@ -412,16 +478,26 @@ def vggt_poses(scene_dir: str | Path, frames_dir: str | Path, out: str | Path, c
     inp = _Inputs(scene, frames_dir)
     resolve_checkpoint(checkpoint)  # fail before any work on a missing checkpoint
     items = [VggtInput(r.name, r.path, "rgb", r.width, r.height, file=rel) for r, rel in zip(inp.rgb, inp.rgb_files)]
-    items += [VggtInput(e.name, e.path, "event", e.width, e.height, file=f"event_frames/{Path(ent['file']).name}",
-                        t_us=ent["t_us"]) for e, ent in zip(inp.event, inp.entries)]
+    items += [
+        VggtInput(e.name, e.path, "event", e.width, e.height, file=f"event_frames/{Path(ent['file']).name}", t_us=ent["t_us"])
+        for e, ent in zip(inp.event, inp.entries)
+    ]
     rep: dict[str, Any] = {}
     frames, pc = run_vggt(items, checkpoint, device=device, max_frames=max_frames, subsample=max_frames is not None, report=rep)
     names = {f["name"] for f in frames}
     report = {
-        "backend": "vggt", "scene": str(scene.root), "frames": str(inp.frames_dir), "seed": seed, "vggt": rep,
-        "registered": {"rgb": [sum(r.name in names for r in inp.rgb), len(inp.rgb)],
-                       "event": [sum(e.name in names for e in inp.event), len(inp.event)]},
-        "placed_by": {n: "vggt" for n in names}, "reprojection_px": None, "points": {"method": "vggt", "n_points": len(pc)},
+        "backend": "vggt",
+        "scene": str(scene.root),
+        "frames": str(inp.frames_dir),
+        "seed": seed,
+        "vggt": rep,
+        "registered": {
+            "rgb": [sum(r.name in names for r in inp.rgb), len(inp.rgb)],
+            "event": [sum(e.name in names for e in inp.event), len(inp.event)],
+        },
+        "placed_by": {n: "vggt" for n in names},
+        "reprojection_px": None,
+        "points": {"method": "vggt", "n_points": len(pc)},
     }
     with staged_folder(out) as tmp:
         (tmp / "event_frames").mkdir()

@@ -47,14 +47,25 @@ class Poses:
 
 
 def camera_entry(
-    name: str, camera: str, K: np.ndarray, camera_from_world: np.ndarray, width: int, height: int,
-    file: str, t_us: int | None = None, **extra: Any,
+    name: str,
+    camera: str,
+    K: np.ndarray,
+    camera_from_world: np.ndarray,
+    width: int,
+    height: int,
+    file: str,
+    t_us: int | None = None,
+    **extra: Any,
 ) -> dict[str, Any]:
     """One cameras.json frame in the contract's layout (float64 matrices as nested lists)."""
     e: dict[str, Any] = {
-        "name": name, "camera": camera, "width": int(width), "height": int(height),
+        "name": name,
+        "camera": camera,
+        "width": int(width),
+        "height": int(height),
         "K": np.asarray(K, np.float64).tolist(),
-        "camera_from_world": np.asarray(camera_from_world, np.float64).tolist(), "file": file,
+        "camera_from_world": np.asarray(camera_from_world, np.float64).tolist(),
+        "file": file,
     }
     if t_us is not None:
         e["t_us"] = int(t_us)

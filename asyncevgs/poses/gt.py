@@ -40,8 +40,7 @@ def gt_event_trajectory(scene: Scene) -> Trajectory:
     gte = sorted((f for f in gt_cameras(scene) if f.get("camera") == "event"), key=lambda f: f["t_us"])
     if len(gte) < 2:
         raise InputError("gt/cameras.json has fewer than two event cameras to interpolate", scene.root)
-    return Trajectory(np.array([f["t_us"] for f in gte], np.float64),
-                      np.array([f["camera_from_world"] for f in gte], np.float64))
+    return Trajectory(np.array([f["t_us"] for f in gte], np.float64), np.array([f["camera_from_world"] for f in gte], np.float64))
 
 
 def gt_pose_errors(scene: Scene, frames: list[dict[str, Any]]) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -68,9 +67,13 @@ def gt_pose_errors(scene: Scene, frames: list[dict[str, Any]]) -> tuple[dict[str
         e = pose_errors(sims[cam].apply_camera_from_world(E), G)
         ext = float(np.ptp(np.linalg.inv(G)[:, :3, 3], axis=0).max())
         ce = 100 * e["centre_error"] / ext
-        out[cam] = {"n": len(fr), "centre_pct_median": float(np.median(ce)), "centre_pct_max": float(ce.max()),
-                    "rot_deg_median": float(np.median(e["rotation_error_deg"])),
-                    "rot_deg_max": float(e["rotation_error_deg"].max())}
+        out[cam] = {
+            "n": len(fr),
+            "centre_pct_median": float(np.median(ce)),
+            "centre_pct_max": float(ce.max()),
+            "rot_deg_median": float(np.median(e["rotation_error_deg"])),
+            "rot_deg_max": float(e["rotation_error_deg"].max()),
+        }
     return out, sims
 
 
@@ -101,8 +104,9 @@ def gt_cameras(scene: Scene) -> list[dict[str, Any]]:
     return scene.gt_cameras
 
 
-def gt_poses(scene_dir: str | Path, out: str | Path, frames_dir: str | Path | None = None, seed: int = 0,
-             overwrite: bool = False) -> dict[str, Any]:
+def gt_poses(
+    scene_dir: str | Path, out: str | Path, frames_dir: str | Path | None = None, seed: int = 0, overwrite: bool = False
+) -> dict[str, Any]:
     """Write a poses folder from ground truth; returns report.json's content.
 
     The folder is assembled in a temporary sibling and renamed into place, so a failure leaves any
@@ -153,8 +157,14 @@ def gt_poses(scene_dir: str | Path, out: str | Path, frames_dir: str | Path | No
         write_json(tmp / "cameras.json", frames)
 
         views = [
-            PointView(f["name"], (tmp if f["camera"] == "event" else scene.root) / f["file"], np.asarray(f["K"]),
-                      np.asarray(f["camera_from_world"]), f["width"], f["height"])
+            PointView(
+                f["name"],
+                (tmp if f["camera"] == "event" else scene.root) / f["file"],
+                np.asarray(f["K"]),
+                np.asarray(f["camera_from_world"]),
+                f["width"],
+                f["height"],
+            )
             for f in frames
         ]
         with tempfile.TemporaryDirectory(prefix="asyncevgs-points-") as work:
@@ -162,11 +172,18 @@ def gt_poses(scene_dir: str | Path, out: str | Path, frames_dir: str | Path | No
         write_points_ply(tmp / "points.ply", pc)
         n_rgb = len(scene.rgb)
         report = {
-            "backend": "gt", "scene": str(scene.root), "frames": None if frames_dir is None else str(frames_dir),
-            "seed": seed, "registered": {"rgb": [n_rgb, n_rgb], "event": [n_event, n_event]},
-            "placed_by": {f["name"]: "gt" for f in frames}, "reprojection_px": points_report.get("median_reproj_px"),
-            "rgb_frames": n_rgb, "rgb_registered": n_rgb,
-            "event_frames": n_event, "event_registered": n_event, "points": points_report,
+            "backend": "gt",
+            "scene": str(scene.root),
+            "frames": None if frames_dir is None else str(frames_dir),
+            "seed": seed,
+            "registered": {"rgb": [n_rgb, n_rgb], "event": [n_event, n_event]},
+            "placed_by": {f["name"]: "gt" for f in frames},
+            "reprojection_px": points_report.get("median_reproj_px"),
+            "rgb_frames": n_rgb,
+            "rgb_registered": n_rgb,
+            "event_frames": n_event,
+            "event_registered": n_event,
+            "points": points_report,
             "seconds": round(time.perf_counter() - t_start, 2),
         }
         write_json(tmp / "report.json", report)

@@ -78,8 +78,7 @@ def write_points_ply(path: str | Path, pc: PointCloud) -> None:
     """Write ``pc`` as a binary little-endian PLY (see the module docstring), atomically."""
     from plyfile import PlyData, PlyElement
 
-    dtype = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"),
-             ("confidence", "<f4")]
+    dtype = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("confidence", "<f4")]
     v = np.empty(len(pc), dtype=dtype)
     for i, k in enumerate(_XYZ):
         v[k] = pc.xyz[:, i]
@@ -129,8 +128,9 @@ def read_points_ply(path: str | Path) -> PointCloud:
     xyz = np.stack([column(k).astype(np.float64) for k in _XYZ], axis=1).reshape(-1, 3)
     bad = ~np.isfinite(xyz).all(1)
     if bad.any():
-        raise InputError(f"{int(bad.sum())} of {len(xyz)} vertices have non-finite coordinates "
-                         f"(first at vertex {int(np.argmax(bad))})", path)
+        raise InputError(
+            f"{int(bad.sum())} of {len(xyz)} vertices have non-finite coordinates (first at vertex {int(np.argmax(bad))})", path
+        )
     cols = [column(k) for k in _RGB]
     if any(c.dtype.kind == "f" for c in cols):
         rgbf = np.stack([c.astype(np.float64) for c in cols], axis=1).reshape(-1, 3)

@@ -60,12 +60,22 @@ class PointView:
         self.K = np.asarray(self.K, dtype=np.float64)
         self.camera_from_world = np.asarray(self.camera_from_world, dtype=np.float64)
         K, T = self.K, self.camera_from_world
-        if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0, 0, 1])
-                and K[1, 0] == 0 and abs(K[0, 1]) <= 1e-9 * K[0, 0]):
+        if not (
+            np.isfinite(K).all()
+            and K[0, 0] > 0
+            and K[1, 1] > 0
+            and np.allclose(K[2], [0, 0, 1])
+            and K[1, 0] == 0
+            and abs(K[0, 1]) <= 1e-9 * K[0, 0]
+        ):
             raise InputError(f"view {self.name!r}: K is not a zero-skew pinhole matrix: {K.tolist()}")
         R = T[:3, :3]
-        if not (np.isfinite(T).all() and np.allclose(T[3], [0, 0, 0, 1])
-                and np.allclose(R @ R.T, np.eye(3), atol=1e-4) and np.linalg.det(R) > 0):
+        if not (
+            np.isfinite(T).all()
+            and np.allclose(T[3], [0, 0, 0, 1])
+            and np.allclose(R @ R.T, np.eye(3), atol=1e-4)
+            and np.linalg.det(R) > 0
+        ):
             raise InputError(f"view {self.name!r}: camera_from_world is not a rigid transform")
         if not all(isinstance(v, (int, np.integer)) and v > 0 for v in (self.width, self.height)):
             raise InputError(f"view {self.name!r}: width and height must be positive integers")
@@ -89,8 +99,7 @@ def load_view_image(view: PointView) -> tuple[np.ndarray, bool]:
         with Image.open(p) as im:
             im.load()
             if im.size != (view.width, view.height):
-                raise InputError(f"image is {im.size[0]}x{im.size[1]} but view {view.name!r} says "
-                                 f"{view.width}x{view.height}", p)
+                raise InputError(f"image is {im.size[0]}x{im.size[1]} but view {view.name!r} says {view.width}x{view.height}", p)
             colour = im.mode not in ("1", "L", "LA", "I", "I;16", "I;16B", "I;16L", "F")
             if im.mode.startswith("I") or im.mode == "F":  # 16-bit gray (or float in [0, 1]) to 8 bits
                 a = np.asarray(im, dtype=np.float64) / (1.0 if im.mode == "F" else 65535.0)
@@ -116,8 +125,15 @@ def _quiet_colmap() -> Iterator[None]:
         pycolmap.logging.minloglevel = old
 
 
-def triangulate(views: Sequence[PointView], work_dir: str | Path, seed: int = 0, max_points: int = 200_000,
-                min_points: int = 50, max_views: int = 64, report: dict[str, Any] | None = None) -> PointCloud | None:
+def triangulate(
+    views: Sequence[PointView],
+    work_dir: str | Path,
+    seed: int = 0,
+    max_points: int = 200_000,
+    min_points: int = 50,
+    max_views: int = 64,
+    report: dict[str, Any] | None = None,
+) -> PointCloud | None:
     """Points triangulated from ``views`` with their cameras fixed; None when fewer than
     ``min_points`` come out (or COLMAP fails), with the reason in ``report["reason"]``.
 
@@ -159,11 +175,13 @@ def triangulate(views: Sequence[PointView], work_dir: str | Path, seed: int = 0,
         rep["n_cameras"] = _write_database(db_path, views, files)
         t0 = time.perf_counter()
         try:
-            pycolmap.extract_features(db_path, img_dir, image_names=files, extraction_options=opt["extraction"],
-                                      device=pycolmap.Device.cpu)
+            pycolmap.extract_features(
+                db_path, img_dir, image_names=files, extraction_options=opt["extraction"], device=pycolmap.Device.cpu
+            )
             t1 = time.perf_counter()
-            pycolmap.match_exhaustive(db_path, matching_options=opt["matching"],
-                                      verification_options=opt["verification"], device=pycolmap.Device.cpu)
+            pycolmap.match_exhaustive(
+                db_path, matching_options=opt["matching"], verification_options=opt["verification"], device=pycolmap.Device.cpu
+            )
             t2 = time.perf_counter()
             rep.update(seconds_extract=round(t1 - t0, 3), seconds_match=round(t2 - t1, 3))
             db = pycolmap.Database.open(db_path)
@@ -176,14 +194,16 @@ def triangulate(views: Sequence[PointView], work_dir: str | Path, seed: int = 0,
                 for i, (v, f) in enumerate(zip(views, files)):
                     rec.add_image_with_trivial_frame(
                         pycolmap.Image(name=f, camera_id=db.read_image(i + 1).camera_id, image_id=i + 1),
-                        pycolmap.Rigid3d(v.camera_from_world[:3, :4]))
+                        pycolmap.Rigid3d(v.camera_from_world[:3, :4]),
+                    )
             finally:
                 db.close()
             if rep["n_verified_pairs"] == 0:
                 rep["reason"] = "no image pair has verified matches"
                 return None
-            rec = pycolmap.triangulate_points(rec, db_path, img_dir, out_dir, clear_points=True,
-                                              options=opt["pipeline"], refine_intrinsics=False)
+            rec = pycolmap.triangulate_points(
+                rec, db_path, img_dir, out_dir, clear_points=True, options=opt["pipeline"], refine_intrinsics=False
+            )
             rep["seconds_triangulate"] = round(time.perf_counter() - t2, 3)
         except (RuntimeError, ValueError) as e:  # COLMAP's checks surface as these
             rep["reason"] = f"COLMAP failed: {e}"
@@ -196,8 +216,15 @@ def triangulate(views: Sequence[PointView], work_dir: str | Path, seed: int = 0,
     return cloud_from_reconstruction(rec, img_dir, files, has_colour, max_points, rep)
 
 
-def cloud_from_reconstruction(rec: Any, img_dir: Path, files: list[str], has_colour: list[bool],
-                              max_points: int, rep: dict[str, Any], colour_mask: list | None = None) -> PointCloud:
+def cloud_from_reconstruction(
+    rec: Any,
+    img_dir: Path,
+    files: list[str],
+    has_colour: list[bool],
+    max_points: int,
+    rep: dict[str, Any],
+    colour_mask: list | None = None,
+) -> PointCloud:
     """A COLMAP reconstruction's points with the confidence and colours of the module docstring.
     files[i] is image id i + 1's file under img_dir. Drops exact duplicates, keeps the
     ``max_points`` most confident; adds mean_track_length, median_reproj_px, n_duplicates to rep.
@@ -209,8 +236,10 @@ def cloud_from_reconstruction(rec: Any, img_dir: Path, files: list[str], has_col
     length = np.bincount([o[0] for o in obs], minlength=len(pids))
     conf = (1.0 - 0.5 ** (length - 1)) / (1.0 + err**2)
     rgb, seen_in_colour = _track_colours(rec, obs, len(pids), img_dir, files, has_colour)
-    rep.update(mean_track_length=float(length.mean()) if len(pids) else 0.0,
-               median_reproj_px=float(np.median(err)) if len(pids) else None)
+    rep.update(
+        mean_track_length=float(length.mean()) if len(pids) else 0.0,
+        median_reproj_px=float(np.median(err)) if len(pids) else None,
+    )
     pc = PointCloud(xyz, rgb, np.clip(conf, 0, 1).astype(np.float32))
     # SIFT gives a keypoint one descriptor per dominant orientation: identical tracks, identical points
     order = np.argsort(-pc.confidence, kind="stable")
@@ -225,8 +254,12 @@ def _colmap_options(seed: int) -> dict[str, Any]:
     """CPU, 2 threads, seeded; two-view tracks kept (their confidence is lower)."""
     import pycolmap
 
-    o = {"extraction": pycolmap.FeatureExtractionOptions(), "matching": pycolmap.FeatureMatchingOptions(),
-         "verification": pycolmap.TwoViewGeometryOptions(), "pipeline": pycolmap.IncrementalPipelineOptions()}
+    o = {
+        "extraction": pycolmap.FeatureExtractionOptions(),
+        "matching": pycolmap.FeatureMatchingOptions(),
+        "verification": pycolmap.TwoViewGeometryOptions(),
+        "pipeline": pycolmap.IncrementalPipelineOptions(),
+    }
     for k in ("extraction", "matching"):
         o[k].num_threads, o[k].use_gpu = 2, False
     o["verification"].ransac.random_seed = seed
@@ -250,8 +283,9 @@ def _write_database(db_path: Path, views: Sequence[PointView], files: list[str])
         for i, (v, f) in enumerate(zip(views, files)):
             key = (v.width, v.height, v.K[0, 0], v.K[1, 1], v.K[0, 2], v.K[1, 2])
             if key not in cam_ids:
-                cam_ids[key] = db_write_camera(db, pycolmap.Camera(model="PINHOLE", width=v.width, height=v.height,
-                                                                   params=list(key[2:])))
+                cam_ids[key] = db_write_camera(
+                    db, pycolmap.Camera(model="PINHOLE", width=v.width, height=v.height, params=list(key[2:]))
+                )
             db_write_image(db, f, cam_ids[key], i + 1)
     finally:
         db.close()
@@ -277,14 +311,14 @@ def db_write_image(db: Any, name: str, camera_id: int, expected_id: int) -> None
     image_id = db.write_image(pycolmap.Image(name=name, camera_id=camera_id))
     frame = pycolmap.Frame()
     frame.rig_id = camera_id
-    frame.add_data_id(pycolmap.data_t(sensor_id=pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=camera_id),
-                                      id=image_id))
+    frame.add_data_id(pycolmap.data_t(sensor_id=pycolmap.sensor_t(type=pycolmap.SensorType.CAMERA, id=camera_id), id=image_id))
     if image_id != expected_id or db.write_frame(frame) != image_id:
         raise RuntimeError("COLMAP database: image and frame ids diverged")
 
 
-def _track_colours(rec: Any, obs: list[tuple[int, int, int]], n: int, img_dir: Path,
-                   files: list[str], has_colour: list[bool]) -> tuple[np.ndarray, np.ndarray]:
+def _track_colours(
+    rec: Any, obs: list[tuple[int, int, int]], n: int, img_dir: Path, files: list[str], has_colour: list[bool]
+) -> tuple[np.ndarray, np.ndarray]:
     """Mean colour of each point over its RGB observations (all observations where none is RGB),
     and whether any RGB observation contributed [N]."""
     from PIL import Image
@@ -339,8 +373,9 @@ def default_depth_range(views: Sequence[PointView]) -> tuple[float, float]:
     return (B, 20.0 * B) if B > 1e-6 else (1.0, 20.0)
 
 
-def sample_common_view(views: Sequence[PointView], n_points: int, seed: int = 0,
-                       near: float | None = None, far: float | None = None) -> PointCloud:
+def sample_common_view(
+    views: Sequence[PointView], n_points: int, seed: int = 0, near: float | None = None, far: float | None = None
+) -> PointCloud:
     """Up to ``n_points`` random points seen by at least half of the cameras (rounded up).
 
     Random pixels of the reference camera (the one whose centre is nearest the mean centre) at
@@ -413,8 +448,14 @@ def _project(v: PointView, xw: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray
     return (uv[:, 0].clip(0, v.width - 1), uv[:, 1].clip(0, v.height - 1)), ok
 
 
-def initial_points(views: Sequence[PointView], work_dir: str | Path, seed: int = 0, min_points: int = 50,
-                   max_points: int = 200_000, n_sampled: int = 20_000) -> tuple[PointCloud, dict[str, Any]]:
+def initial_points(
+    views: Sequence[PointView],
+    work_dir: str | Path,
+    seed: int = 0,
+    min_points: int = 50,
+    max_points: int = 200_000,
+    n_sampled: int = 20_000,
+) -> tuple[PointCloud, dict[str, Any]]:
     """Triangulated points, or ``n_sampled`` common-view samples when fewer than ``min_points``
     triangulate. Report: method ("triangulated" | "sampled"), n_points, reason (why it fell back,
     else None), seconds, and triangulate's counts."""

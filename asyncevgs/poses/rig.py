@@ -150,8 +150,12 @@ class RigFit:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "event_from_rgb": self.event_from_rgb.tolist(), "clock": {"a": self.a, "b": self.b},
-            "rgb_times": self.times, "rate_fitted": self.rate_fitted, "n_frames": len(self.inliers), "n_inliers": int(self.inliers.sum()),
+            "event_from_rgb": self.event_from_rgb.tolist(),
+            "clock": {"a": self.a, "b": self.b},
+            "rgb_times": self.times,
+            "rate_fitted": self.rate_fitted,
+            "n_frames": len(self.inliers),
+            "n_inliers": int(self.inliers.sum()),
             "residual_rotation_deg_median": float(np.median(self.rotation_residual_deg[self.inliers])),
             "residual_centre_pct_median": float(100 * np.median(self.centre_residual[self.inliers]) / max(self.extent, 1e-12)),
         }
@@ -188,8 +192,15 @@ def _consensus(E_all: np.ndarray, scale: float) -> tuple[np.ndarray, float]:
     return best, best_cost
 
 
-def fit_rig(t_rgb_us: Any, rgb_camera_from_world: Any, traj: Trajectory, alt_times: dict[str, Any] | None = None,
-            fit_rate: bool | None = None, inlier_sigma: float = 3.0, baseline_prior: float = BASELINE_PRIOR) -> RigFit:
+def fit_rig(
+    t_rgb_us: Any,
+    rgb_camera_from_world: Any,
+    traj: Trajectory,
+    alt_times: dict[str, Any] | None = None,
+    fit_rate: bool | None = None,
+    inlier_sigma: float = 3.0,
+    baseline_prior: float = BASELINE_PRIOR,
+) -> RigFit:
     """Fit event_from_rgb and the clock map to registered RGB frames.
 
     t_rgb_us [N]: the frames' RGB-clock times (µs); rgb_camera_from_world [N, 4, 4]: their SfM
@@ -227,15 +238,25 @@ def fit_rig(t_rgb_us: Any, rgb_camera_from_world: Any, traj: Trajectory, alt_tim
     for label, tv in variants:
         fit = _fit_one(tv, T, traj, scale, fit_rate, inlier_sigma, least_squares, baseline_prior)
         fit.times = label
-        cost = float(np.mean(np.minimum(np.sum(_residuals(fit.event_from_rgb, fit.a * tv + fit.b, T, traj, scale) ** 2, 1), 0.05**2)))
+        cost = float(
+            np.mean(np.minimum(np.sum(_residuals(fit.event_from_rgb, fit.a * tv + fit.b, T, traj, scale) ** 2, 1), 0.05**2))
+        )
         if best is None or cost < ALT_TIMES_MARGIN * best[0]:
             best = (cost, fit)
     assert best is not None
     return best[1]
 
 
-def _fit_one(t: np.ndarray, T: np.ndarray, traj: Trajectory, scale: float, fit_rate: bool, inlier_sigma: float,
-             least_squares: Any, baseline_prior: float) -> RigFit:
+def _fit_one(
+    t: np.ndarray,
+    T: np.ndarray,
+    traj: Trajectory,
+    scale: float,
+    fit_rate: bool,
+    inlier_sigma: float,
+    least_squares: Any,
+    baseline_prior: float,
+) -> RigFit:
     tc = float(np.mean(t))
     lo, hi = traj.span
     b_lo, b_hi = lo - t.min(), hi - t.max()
@@ -277,18 +298,32 @@ def _fit_one(t: np.ndarray, T: np.ndarray, traj: Trajectory, scale: float, fit_r
         res = _residuals(E, a * t + b, T, traj, scale)
         rot_deg, cen = np.degrees(np.linalg.norm(res[:, :3], axis=1)), np.linalg.norm(res[:, 3:], axis=1)
         inside = traj.inside(a * t + b)
-        keep = inside & (rot_deg <= max(inlier_sigma * np.median(rot_deg[inside]), 0.3)) & \
-            (cen <= max(inlier_sigma * np.median(cen[inside]), 0.005))
+        keep = (
+            inside
+            & (rot_deg <= max(inlier_sigma * np.median(rot_deg[inside]), 0.3))
+            & (cen <= max(inlier_sigma * np.median(cen[inside]), 0.005))
+        )
         if keep.sum() < 3:
             keep = inside
         p = least_squares(fun, p, args=(keep,), loss="soft_l1", f_scale=0.005, x_scale=x_scale, bounds=bounds).x
     E, a, b = unpack(p)
     res = _residuals(E, a * t + b, T, traj, scale)
-    return RigFit(E, float(a), float(b), "as_given", fit_rate, keep, np.degrees(np.linalg.norm(res[:, :3], axis=1)),
-                  np.linalg.norm(res[:, 3:], axis=1) * scale, scale)
+    return RigFit(
+        E,
+        float(a),
+        float(b),
+        "as_given",
+        fit_rate,
+        keep,
+        np.degrees(np.linalg.norm(res[:, :3], axis=1)),
+        np.linalg.norm(res[:, 3:], axis=1) * scale,
+        scale,
+    )
 
 
-def align_sequence(t_rgb_us: Any, rgb_camera_from_world: Any, traj: Trajectory, min_inside: float = 0.8) -> tuple[np.ndarray, dict[str, Any]]:
+def align_sequence(
+    t_rgb_us: Any, rgb_camera_from_world: Any, traj: Trajectory, min_inside: float = 0.8
+) -> tuple[np.ndarray, dict[str, Any]]:
     """RGB cameras from an RGB-only reconstruction (its own world and scale) brought into the
     trajectory's world, for when no RGB frame matches an event frame.
 
@@ -342,5 +377,9 @@ def align_sequence(t_rgb_us: Any, rgb_camera_from_world: Any, traj: Trajectory, 
     out = sim.apply_camera_from_world(T2)
     back = np.empty_like(out)
     back[order] = out
-    return back, {"b": b, "angle_residual_deg_median": float(np.degrees(costs.min())), "scale": float(sim.scale),
-                  "n_frames": int(inside.sum())}
+    return back, {
+        "b": b,
+        "angle_residual_deg_median": float(np.degrees(costs.min())),
+        "scale": float(sim.scale),
+        "n_frames": int(inside.sum()),
+    }

@@ -89,8 +89,14 @@ class Workspace:
     K: known intrinsics per camera ("rgb" / "event" -> [3, 3]) or None to estimate them.
     """
 
-    def __init__(self, images: Sequence[SfmImage], work_dir: str | Path, K: dict[str, np.ndarray | None],
-                 seed: int = 0, max_features: int = 4096):
+    def __init__(
+        self,
+        images: Sequence[SfmImage],
+        work_dir: str | Path,
+        K: dict[str, np.ndarray | None],
+        seed: int = 0,
+        max_features: int = 4096,
+    ):
         import pycolmap
         from PIL import Image
 
@@ -120,8 +126,13 @@ class Workspace:
         self.cam_ids = self._write_database(files)
         t0 = time.perf_counter()
         with _quiet_colmap():
-            pycolmap.extract_features(self.db_path, self.img_dir, image_names=files,
-                                      extraction_options=self.opt["extraction"], device=pycolmap.Device.cpu)
+            pycolmap.extract_features(
+                self.db_path,
+                self.img_dir,
+                image_names=files,
+                extraction_options=self.opt["extraction"],
+                device=pycolmap.Device.cpu,
+            )
         self.timing["extract_s"] = round(time.perf_counter() - t0, 3)
         self.image_id = {im.name: i + 1 for i, im in enumerate(self.images)}
         self._matched: set[tuple[str, str]] = set()
@@ -139,12 +150,14 @@ class Workspace:
                 if im.camera not in cam_ids:
                     K = self.K_given.get(im.camera)
                     if K is not None:
-                        cam = pycolmap.Camera(model="PINHOLE", width=im.width, height=im.height,
-                                              params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+                        cam = pycolmap.Camera(
+                            model="PINHOLE", width=im.width, height=im.height, params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
+                        )
                     else:
                         f0 = 1.2 * max(im.width, im.height)
-                        cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=im.width, height=im.height,
-                                              params=[f0, im.width / 2, im.height / 2])
+                        cam = pycolmap.Camera(
+                            model="SIMPLE_PINHOLE", width=im.width, height=im.height, params=[f0, im.width / 2, im.height / 2]
+                        )
                         cam.has_prior_focal_length = False
                     cam_ids[im.camera] = db_write_camera(db, cam)
                 db_write_image(db, f, cam_ids[im.camera], i + 1)
@@ -168,9 +181,13 @@ class Workspace:
         pair_file.write_text("".join(f"{a}.png {b}.png\n" for a, b in new))
         t0 = time.perf_counter()
         with _quiet_colmap():
-            pycolmap.match_image_pairs(self.db_path, matching_options=self.opt["matching"],
-                                       pairing_options=pycolmap.ImportedPairingOptions(match_list_path=str(pair_file)),
-                                       verification_options=self.opt["verification"], device=pycolmap.Device.cpu)
+            pycolmap.match_image_pairs(
+                self.db_path,
+                matching_options=self.opt["matching"],
+                pairing_options=pycolmap.ImportedPairingOptions(match_list_path=str(pair_file)),
+                verification_options=self.opt["verification"],
+                device=pycolmap.Device.cpu,
+            )
         self.timing["match_s"] = round(self.timing.get("match_s", 0.0) + time.perf_counter() - t0, 3)
         self.timing["pairs"] = self.timing.get("pairs", 0) + len(new)
         return len(new)
@@ -185,11 +202,15 @@ class Workspace:
                 desc = db.read_descriptors(self.image_id[name])
             finally:
                 db.close()
-            self._features[name] = (pycolmap.FeatureKeypoints([pycolmap.FeatureKeypoint(x=float(r[0]), y=float(r[1])) for r in kp]), desc)
+            self._features[name] = (
+                pycolmap.FeatureKeypoints([pycolmap.FeatureKeypoint(x=float(r[0]), y=float(r[1])) for r in kp]),
+                desc,
+            )
         return self._features[name]
 
-    def match_guided(self, a: str, b: str, T_a: np.ndarray, T_b: np.ndarray, K_a: np.ndarray, K_b: np.ndarray,
-                     max_error_px: float = 6.0) -> int:
+    def match_guided(
+        self, a: str, b: str, T_a: np.ndarray, T_b: np.ndarray, K_a: np.ndarray, K_b: np.ndarray, max_error_px: float = 6.0
+    ) -> int:
         """Guided matching of images a and b under their predicted cameras (camera_from_world
         [4, 4], K [3, 3]): descriptor matches are sought only near each keypoint's epipolar line
         (COLMAP's guided matcher, ``max_error_px``). Weak descriptors, as on blurred frames, then
@@ -212,8 +233,9 @@ class Workspace:
         cams = []
         for K, name in ((K_a, a), (K_b, b)):
             im = self.by_name[name]
-            cams.append(pycolmap.Camera(model="PINHOLE", width=im.width, height=im.height,
-                                        params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]]))
+            cams.append(
+                pycolmap.Camera(model="PINHOLE", width=im.width, height=im.height, params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+            )
         with _quiet_colmap():
             self._matcher.match_guided(max_error_px, ka, da, cams[0], kb, db_, cams[1], tvg)
         m = np.asarray(tvg.inlier_matches, np.int64).reshape(-1, 2)
@@ -227,8 +249,14 @@ class Workspace:
         db = pycolmap.Database.open(self.db_path)
         try:
             ia = self.image_id[a]
-            return np.array([len(db.read_two_view_geometry(ia, self.image_id[b]).inlier_matches)
-                             if db.exists_two_view_geometry(ia, self.image_id[b]) else 0 for b in names])
+            return np.array(
+                [
+                    len(db.read_two_view_geometry(ia, self.image_id[b]).inlier_matches)
+                    if db.exists_two_view_geometry(ia, self.image_id[b])
+                    else 0
+                    for b in names
+                ]
+            )
         finally:
             db.close()
 
@@ -382,8 +410,9 @@ class Workspace:
             return np.zeros((0, 2)), np.zeros((0, 3))
         return kps[ka], m.xyz[pr]
 
-    def localize(self, name: str, m: Map, K: np.ndarray, min_inliers: int = 15,
-                 max_error_px: float = 8.0) -> tuple[np.ndarray, dict[str, Any]] | None:
+    def localize(
+        self, name: str, m: Map, K: np.ndarray, min_inliers: int = 15, max_error_px: float = 8.0
+    ) -> tuple[np.ndarray, dict[str, Any]] | None:
         """camera_from_world [4, 4] of image ``name`` by PnP against ``m`` with intrinsics ``K``,
         and a report (n_correspondences, n_inliers, reproj_px); None below ``min_inliers``."""
         import pycolmap
@@ -393,8 +422,7 @@ class Workspace:
         info: dict[str, Any] = {"n_correspondences": len(xy)}
         if len(xy) < max(min_inliers, 4):
             return None
-        cam = pycolmap.Camera(model="PINHOLE", width=im.width, height=im.height,
-                              params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+        cam = pycolmap.Camera(model="PINHOLE", width=im.width, height=im.height, params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
         est = pycolmap.AbsolutePoseEstimationOptions()
         est.ransac.max_error = max_error_px
         est.ransac.random_seed = self.seed
@@ -410,9 +438,13 @@ class Workspace:
         info.update(n_inliers=int(mask.sum()), reproj_px=float(np.median(np.linalg.norm(uv - xy[mask], axis=1))))
         return T, info
 
-
-    def triangulate(self, poses: dict[str, np.ndarray], K: dict[str, np.ndarray], max_points: int = 200_000,
-                    report: dict[str, Any] | None = None) -> PointCloud | None:
+    def triangulate(
+        self,
+        poses: dict[str, np.ndarray],
+        K: dict[str, np.ndarray],
+        max_points: int = 200_000,
+        report: dict[str, Any] | None = None,
+    ) -> PointCloud | None:
         """Points triangulated from the matches already made, with the images of ``poses``
         (camera_from_world [4, 4] per name) and the intrinsics ``K`` (per camera) held fixed;
         confidence and colours as in :mod:`asyncevgs.poses.points`. None when COLMAP fails."""
@@ -430,8 +462,9 @@ class Workspace:
                     continue  # a camera with no posed image
                 im = next(i for i in self.images if i.camera == cam_name)
                 k = K[cam_name]
-                cam = pycolmap.Camera(model="PINHOLE", width=im.width, height=im.height,
-                                      params=[k[0, 0], k[1, 1], k[0, 2], k[1, 2]], camera_id=cid)
+                cam = pycolmap.Camera(
+                    model="PINHOLE", width=im.width, height=im.height, params=[k[0, 0], k[1, 1], k[0, 2], k[1, 2]], camera_id=cid
+                )
                 db.update_camera(cam)
                 rec.add_camera_with_trivial_rig(cam)
         finally:
@@ -440,14 +473,16 @@ class Workspace:
             iid = self.image_id[name]
             rec.add_image_with_trivial_frame(
                 pycolmap.Image(name=self.files[iid - 1], camera_id=self.cam_ids[self.by_name[name].camera], image_id=iid),
-                pycolmap.Rigid3d(np.asarray(T, np.float64)[:3, :4]))
+                pycolmap.Rigid3d(np.asarray(T, np.float64)[:3, :4]),
+            )
         pl = self.opt["pipeline"]
         pl.triangulation.ignore_two_view_tracks = False
         t0 = time.perf_counter()
         with _quiet_colmap():
             try:
-                rec = pycolmap.triangulate_points(rec, self.db_path, self.img_dir, out, clear_points=True,
-                                                  options=pl, refine_intrinsics=False)
+                rec = pycolmap.triangulate_points(
+                    rec, self.db_path, self.img_dir, out, clear_points=True, options=pl, refine_intrinsics=False
+                )
             except (RuntimeError, ValueError) as e:
                 rep["reason"] = f"COLMAP failed: {e}"
                 return None

@@ -46,9 +46,11 @@ from asyncevgs.poses.ply import PointCloud
 VGGT_SIZE = 518
 PATCH = 14
 CHECKPOINT_ENV = "ASYNCEVGS_VGGT_CHECKPOINT"
-INSTALL_HINT = ("the vggt backend needs the official vggt package: pip install "
-                "git+https://github.com/facebookresearch/vggt (or a local clone: pip install -e /path/to/vggt), "
-                f"and its checkpoint model.pt via --vggt-checkpoint or ${CHECKPOINT_ENV}")
+INSTALL_HINT = (
+    "the vggt backend needs the official vggt package: pip install "
+    "git+https://github.com/facebookresearch/vggt (or a local clone: pip install -e /path/to/vggt), "
+    f"and its checkpoint model.pt via --vggt-checkpoint or ${CHECKPOINT_ENV}"
+)
 
 
 @dataclass
@@ -149,7 +151,7 @@ def preprocess(images: Sequence[np.ndarray], mode: str = "crop", size: int = VGG
         ox = oy = 0
         if mode == "crop" and nh > size:
             oy = -((nh - size) // 2)
-            a = a[-oy:-oy + size]
+            a = a[-oy : -oy + size]
         elif mode == "pad":
             ox, oy = (size - nw) // 2, (size - nh) // 2
             a = np.pad(a, ((oy, size - nh - oy), (ox, size - nw - ox), (0, 0)), constant_values=1.0)
@@ -159,7 +161,7 @@ def preprocess(images: Sequence[np.ndarray], mode: str = "crop", size: int = VGG
     out, transforms = np.ones((len(staged), H, W, 3), np.float32), []
     for k, (a, sx, sy, ox, oy, w0, h0) in enumerate(staged):
         py, px = (H - a.shape[0]) // 2, (W - a.shape[1]) // 2
-        out[k, py:py + a.shape[0], px:px + a.shape[1]] = a
+        out[k, py : py + a.shape[0], px : px + a.shape[1]] = a
         transforms.append(Transform(sx, sy, float(ox + px), float(oy + py), w0, h0, W, H))
     return torch.from_numpy(out).permute(0, 3, 1, 2).contiguous(), transforms
 
@@ -187,9 +189,16 @@ def unproject_depth(depth: np.ndarray, K: np.ndarray, camera_from_world: np.ndar
 
 
 def vggt_outputs_to_frames(
-    extrinsic: Any, intrinsic: Any, depth: Any, depth_conf: Any, images_net: Any,
-    transforms: Sequence[Transform], inputs: Sequence[VggtInput], conf_percentile: float = 50.0,
-    max_points: int = 200_000, report: dict[str, Any] | None = None,
+    extrinsic: Any,
+    intrinsic: Any,
+    depth: Any,
+    depth_conf: Any,
+    images_net: Any,
+    transforms: Sequence[Transform],
+    inputs: Sequence[VggtInput],
+    conf_percentile: float = 50.0,
+    max_points: int = 200_000,
+    report: dict[str, Any] | None = None,
 ) -> tuple[list[dict[str, Any]], PointCloud]:
     """VGGT's outputs for one batch -> (cameras.json entries in ``inputs`` order, PointCloud).
 
@@ -215,12 +224,24 @@ def vggt_outputs_to_frames(
     frames, valid = [], np.zeros((s, h, w), bool)
     for k, (t, inp) in enumerate(zip(transforms, inputs)):
         if (t.net_width, t.net_height) != (w, h) or (t.width, t.height) != (inp.width, inp.height):
-            raise ShapeError(f"frame {inp.name!r}: transform is {t.width}x{t.height} -> {t.net_width}x{t.net_height}, "
-                             f"but the frame is {inp.width}x{inp.height} and the outputs {w}x{h}")
+            raise ShapeError(
+                f"frame {inp.name!r}: transform is {t.width}x{t.height} -> {t.net_width}x{t.net_height}, "
+                f"but the frame is {inp.width}x{inp.height} and the outputs {w}x{h}"
+            )
         T = np.eye(4)
         T[:3] = ext[k]
-        frames.append(camera_entry(inp.name, inp.camera, network_to_original_K(K_net[k], t), T, inp.width,
-                                   inp.height, inp.file if inp.file is not None else str(inp.path), inp.t_us))
+        frames.append(
+            camera_entry(
+                inp.name,
+                inp.camera,
+                network_to_original_K(K_net[k], t),
+                T,
+                inp.width,
+                inp.height,
+                inp.file if inp.file is not None else str(inp.path),
+                inp.t_us,
+            )
+        )
         valid[k] = t.valid_mask() & np.isfinite(d[k]) & (d[k] > 1e-8) & np.isfinite(conf[k])
     rep = report if report is not None else {}
     rep.update(n_valid_pixels=int(valid.sum()), conf_threshold=None, n_points_above_threshold=0, n_points=0)
@@ -263,8 +284,10 @@ def resolve_checkpoint(checkpoint: str | Path | None) -> Path:
     ``model.pt`` (or ``model.safetensors``). One-line InputError naming the path when missing."""
     given = checkpoint if checkpoint is not None else os.environ.get(CHECKPOINT_ENV) or None
     if given is None:
-        raise InputError(f"the vggt backend needs a local checkpoint (model.pt, a state dict): "
-                         f"give it with --vggt-checkpoint or ${CHECKPOINT_ENV}")
+        raise InputError(
+            f"the vggt backend needs a local checkpoint (model.pt, a state dict): "
+            f"give it with --vggt-checkpoint or ${CHECKPOINT_ENV}"
+        )
     p = Path(given).expanduser()
     if p.is_dir():
         for name in ("model.pt", "model.safetensors"):
@@ -272,8 +295,7 @@ def resolve_checkpoint(checkpoint: str | Path | None) -> Path:
                 return p / name
         raise InputError("VGGT checkpoint folder holds no model.pt (or model.safetensors)", p)
     if not p.is_file():
-        raise InputError("VGGT checkpoint not found (a local model.pt: --vggt-checkpoint or "
-                         f"${CHECKPOINT_ENV})", p)
+        raise InputError(f"VGGT checkpoint not found (a local model.pt: --vggt-checkpoint or ${CHECKPOINT_ENV})", p)
     return p
 
 
@@ -318,8 +340,9 @@ def _load_image(inp: VggtInput) -> np.ndarray:
         with Image.open(inp.path) as im:
             im.load()
             if im.size != (inp.width, inp.height):
-                raise InputError(f"image is {im.size[0]}x{im.size[1]} but frame {inp.name!r} says "
-                                 f"{inp.width}x{inp.height}", inp.path)
+                raise InputError(
+                    f"image is {im.size[0]}x{im.size[1]} but frame {inp.name!r} says {inp.width}x{inp.height}", inp.path
+                )
             if im.mode.startswith("I") or im.mode == "F":
                 a = np.asarray(im, np.float64) / (1.0 if im.mode == "F" else 65535.0)
                 return np.round(np.clip(a, 0, 1) * 255).astype(np.uint8)
@@ -331,9 +354,16 @@ def _load_image(inp: VggtInput) -> np.ndarray:
 
 
 def run_vggt(
-    inputs: Sequence[VggtInput], checkpoint: str | Path | None = None, device: str = "cpu",
-    dtype: Any = None, mode: str = "crop", max_frames: int | None = None, subsample: bool = False,
-    conf_percentile: float = 50.0, max_points: int = 200_000, report: dict[str, Any] | None = None,
+    inputs: Sequence[VggtInput],
+    checkpoint: str | Path | None = None,
+    device: str = "cpu",
+    dtype: Any = None,
+    mode: str = "crop",
+    max_frames: int | None = None,
+    subsample: bool = False,
+    conf_percentile: float = 50.0,
+    max_points: int = 200_000,
+    report: dict[str, Any] | None = None,
     model: Any = None,
 ) -> tuple[list[dict[str, Any]], PointCloud]:
     """Cameras and points for ``inputs`` from the official VGGT (one joint forward pass).
@@ -355,8 +385,10 @@ def run_vggt(
     rep.update(backend="vggt", n_frames=len(inputs), dropped=[])
     if max_frames is not None and len(inputs) > max_frames:
         if not subsample:
-            raise InputError(f"{len(inputs)} frames exceed max_frames={max_frames} (VGGT estimates all frames "
-                             "jointly; its memory grows with them): pass fewer frames, raise the limit or subsample")
+            raise InputError(
+                f"{len(inputs)} frames exceed max_frames={max_frames} (VGGT estimates all frames "
+                "jointly; its memory grows with them): pass fewer frames, raise the limit or subsample"
+            )
         keep = _evenly_spaced(len(inputs), max_frames)
         rep["dropped"] = [inp.name for i, inp in enumerate(inputs) if i not in keep]
         inputs = [inputs[i] for i in keep]
@@ -376,9 +408,25 @@ def run_vggt(
     extrinsic, intrinsic = decode(pred["pose_enc"].float(), images.shape[-2:])
     t2 = time.perf_counter()
     frames, points = vggt_outputs_to_frames(
-        extrinsic[0], intrinsic[0], pred["depth"][0], pred["depth_conf"][0], images.cpu(), transforms, inputs,
-        conf_percentile=conf_percentile, max_points=max_points, report=rep)
-    rep.update(n_frames_used=len(inputs), mode=mode, network_size=[int(images.shape[-1]), int(images.shape[-2])],
-               device=str(device), dtype=str(dtype) if cuda else "float32", seconds_load=round(t1 - t0, 3),
-               seconds_inference=round(t2 - t1, 3), seconds_points=round(time.perf_counter() - t2, 3))
+        extrinsic[0],
+        intrinsic[0],
+        pred["depth"][0],
+        pred["depth_conf"][0],
+        images.cpu(),
+        transforms,
+        inputs,
+        conf_percentile=conf_percentile,
+        max_points=max_points,
+        report=rep,
+    )
+    rep.update(
+        n_frames_used=len(inputs),
+        mode=mode,
+        network_size=[int(images.shape[-1]), int(images.shape[-2])],
+        device=str(device),
+        dtype=str(dtype) if cuda else "float32",
+        seconds_load=round(t1 - t0, 3),
+        seconds_inference=round(t2 - t1, 3),
+        seconds_points=round(time.perf_counter() - t2, 3),
+    )
     return frames, points

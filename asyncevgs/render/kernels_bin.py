@@ -93,8 +93,7 @@ def box_sizes(means2d, radii, ts, width, height, caps):
         caps[g] = 0
         if radii[g, 0] <= 0 or radii[g, 1] <= 0:
             continue
-        x0, x1, y0, y1 = _gauss_box(np.float64(means2d[g, 0]), np.float64(means2d[g, 1]), radii[g, 0], radii[g, 1],
-                                    ts, tw, th)
+        x0, x1, y0, y1 = _gauss_box(np.float64(means2d[g, 0]), np.float64(means2d[g, 1]), radii[g, 0], radii[g, 1], ts, tw, th)
         caps[g] = (x1 - x0) * (y1 - y0)
 
 
@@ -153,8 +152,7 @@ MAXB = 8  # most image-wide column blocks per Gaussian whose rows list_tiles nar
 
 
 @nb.njit(parallel=True, **_JIT)
-def list_tiles(means2d, conics, opacities, radii, ts, width, height, N, bstart, scratch, scratch_rows, counts,
-               colrows):
+def list_tiles(means2d, conics, opacities, radii, ts, width, height, N, bstart, scratch, scratch_rows, counts, colrows):
     """One pass: each Gaussian's touched tiles (global id ``cam * n_tiles + tile``) go to
     ``scratch[bstart[g]:]``, their number to ``counts[g]``; ``scratch_rows[k, blk]`` (int32,
     ``i0 | i1 << 16``; ``i0 > i1``: none) gets, for tile entry k and each column block of
@@ -286,8 +284,9 @@ def depth_order(depth_bits, counts, C, N):
 
 
 @nb.njit(parallel=True, **_JIT)
-def sort_into_tiles(order, bstart, scratch, scratch_rows, counts, gstart, n_tiles_total, tile_offsets, flat_ids,
-                    isect_rows, isect_pos, nwork):
+def sort_into_tiles(
+    order, bstart, scratch, scratch_rows, counts, gstart, n_tiles_total, tile_offsets, flat_ids, isect_rows, isect_pos, nwork
+):
     """Counting sort of intersections by tile, keeping the depth order given by ``order``.
 
     ``order`` lists flat Gaussian ids ``c*N + n`` by (camera, depth), ties by id (a stable sort,

@@ -76,8 +76,6 @@ def _exp_neg_overload(x):
     return impl64
 
 
-
-
 @nb.njit(**_JIT)
 def _lane(r, col, ts):
     """Index in a tile's pixel state of pixel (row ``r``, column ``col``): column blocks of
@@ -100,8 +98,25 @@ def _pixel_centres(x0, y0, ts, pxs, pys):
 
 
 @nb.njit(parallel=True, fastmath=_FM, **_JIT)
-def raster_fwd(means2d, conics, colors, opacities, backgrounds, use_bg, tile_offsets, flat_ids, isect_rows,
-               width, height, ts, consts, out_colors, out_T, out_last, nwork):
+def raster_fwd(
+    means2d,
+    conics,
+    colors,
+    opacities,
+    backgrounds,
+    use_bg,
+    tile_offsets,
+    flat_ids,
+    isect_rows,
+    width,
+    height,
+    ts,
+    consts,
+    out_colors,
+    out_T,
+    out_last,
+    nwork,
+):
     """Composite every tile front to back.
 
     Inputs ``[C*N, ...]``; ``tile_offsets``, ``flat_ids``, ``isect_rows`` (the rows to run per
@@ -170,10 +185,10 @@ def raster_fwd(means2d, conics, colors, opacities, backgrounds, use_bg, tile_off
                     # one branch-free loop over rows b0..b1 of a column block (flat views: indices from
                     # range() are provably >= 0, so numba emits no wraparound code and LLVM vectorises)
                     q0 = blk * ts * HL + b0 * HL
-                    Tq = T[q0:q0 + nq]
-                    Lq = last[q0:q0 + nq]
-                    pxq = pxs[q0:q0 + nq]
-                    pyq = pys[q0:q0 + nq]
+                    Tq = T[q0 : q0 + nq]
+                    Lq = last[q0 : q0 + nq]
+                    pxq = pxs[q0 : q0 + nq]
+                    pyq = pys[q0 : q0 + nq]
                     nd = zero  # pixels that stop here, counted in the working float type: an int64
                     for l in range(nq):  # reduction would make LLVM pick 4-lane vectors for the loop
                         dx = mx - pxq[l]
@@ -194,7 +209,7 @@ def raster_fwd(means2d, conics, colors, opacities, backgrounds, use_bg, tile_off
                     for k in range(D):
                         col = colors[g, k]
                         kb = k * P + q0
-                        accq = acc[kb:kb + nq]
+                        accq = acc[kb : kb + nq]
                         for l in range(nq):
                             accq[l] += wbuf[l] * col
             for r in range(nrows):
@@ -213,8 +228,28 @@ def raster_fwd(means2d, conics, colors, opacities, backgrounds, use_bg, tile_off
 
 
 @nb.njit(parallel=True, fastmath=_FM, **_JIT)
-def raster_bwd(means2d, conics, colors, opacities, backgrounds, use_bg, tile_offsets, flat_ids, isect_rows,
-               width, height, ts, consts, T_final, last_ids, v_colors_out, v_alphas_out, absgrad, isect_grads, nwork):
+def raster_bwd(
+    means2d,
+    conics,
+    colors,
+    opacities,
+    backgrounds,
+    use_bg,
+    tile_offsets,
+    flat_ids,
+    isect_rows,
+    width,
+    height,
+    ts,
+    consts,
+    T_final,
+    last_ids,
+    v_colors_out,
+    v_alphas_out,
+    absgrad,
+    isect_grads,
+    nwork,
+):
     """Backward of :func:`raster_fwd`: per-intersection gradients, back to front per tile.
 
     ``isect_grads`` [n_isect, 8 + D] receives, for each tile-sorted intersection, d/d means2d (2),
@@ -325,11 +360,11 @@ def raster_bwd(means2d, conics, colors, opacities, backgrounds, use_bg, tile_off
                     nq = (b1 - b0 + 1) * HL
                     # flat views over rows b0..b1 of a column block, as in raster_fwd
                     q0 = blk * ts * HL + b0 * HL
-                    Tq = T[q0:q0 + nq]
-                    Lq = lastp[q0:q0 + nq]
-                    Fq = vfix[q0:q0 + nq]
-                    pxq = pxs[q0:q0 + nq]
-                    pyq = pys[q0:q0 + nq]
+                    Tq = T[q0 : q0 + nq]
+                    Lq = lastp[q0 : q0 + nq]
+                    Fq = vfix[q0 : q0 + nq]
+                    pxq = pxs[q0 : q0 + nq]
+                    pyq = pys[q0 : q0 + nq]
                     hca = half * ca
                     hcc = half * cc
                     for l in range(nq):
@@ -344,7 +379,7 @@ def raster_bwd(means2d, conics, colors, opacities, backgrounds, use_bg, tile_off
                         ra_b[l] = ra if valid else zero  # 0 marks pixels this Gaussian does not touch
                         vis_b[l] = vis if (valid & (o * vis <= amax)) else zero
                     ck = colors[g, 0]  # channel 0 starts <colour, v_color> per pixel in cv_b
-                    vrq = vr[q0:q0 + nq]
+                    vrq = vr[q0 : q0 + nq]
                     s = zero
                     for l in range(nq):
                         v = vrq[l]
@@ -354,14 +389,14 @@ def raster_bwd(means2d, conics, colors, opacities, backgrounds, use_bg, tile_off
                     for k in range(1, D):
                         ck = colors[g, k]
                         kb = k * P + q0
-                        vrq = vr[kb:kb + nq]
+                        vrq = vr[kb : kb + nq]
                         s = zero
                         for l in range(nq):
                             v = vrq[l]
                             s += fac_b[l] * v
                             cv_b[l] += ck * v
                         vrgb[k] += s
-                    bvq = bv[q0:q0 + nq]
+                    bvq = bv[q0 : q0 + nq]
                     if absgrad:
                         for l in range(nq):
                             dx = mx - pxq[l]

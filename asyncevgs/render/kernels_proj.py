@@ -27,9 +27,15 @@ def _quat_rot(qw, qx, qy, qz):
     inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     w, x, y, z = qw * inv, qx * inv, qy * inv, qz * inv
     return (
-        1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
-        2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
-        2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y),
+        1.0 - 2.0 * (y * y + z * z),
+        2.0 * (x * y - w * z),
+        2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z),
+        1.0 - 2.0 * (x * x + z * z),
+        2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y),
+        2.0 * (y * z + w * x),
+        1.0 - 2.0 * (x * x + y * y),
     )
 
 
@@ -50,8 +56,26 @@ CHUNK = 256  # Gaussians per parallel chunk (the backward keeps one camera-pose 
 
 
 @nb.njit(parallel=True, **_JIT)
-def project_fwd(means, quats, scales, opacities, viewmats, Ks, width, height, eps2d, near, far,
-                radius_clip, antialiased, radii, means2d, depths, conics, comps):
+def project_fwd(
+    means,
+    quats,
+    scales,
+    opacities,
+    viewmats,
+    Ks,
+    width,
+    height,
+    eps2d,
+    near,
+    far,
+    radius_clip,
+    antialiased,
+    radii,
+    means2d,
+    depths,
+    conics,
+    comps,
+):
     """Project N Gaussians into C cameras. Outputs are [C, N, ...] arrays, every entry written
     (they may come uninitialised). Invisible entries get radii 0 and zero means2d / conics / comps. All per-Gaussian intermediates are
     scalar locals (same operation order as the array formulation: strict IEEE, no fastmath).
@@ -168,9 +192,28 @@ _FM = {"reassoc", "contract", "nsz", "arcp"}
 
 
 @nb.njit(parallel=True, fastmath=_FM, **_JIT)
-def project_bwd(means, quats, scales, viewmats, Ks, width, height, eps2d, radii, conics, comps,
-                v_means2d, v_depths, v_conics, v_comps, has_comp,
-                v_means, v_quats, v_scales, v_view_parts):
+def project_bwd(
+    means,
+    quats,
+    scales,
+    viewmats,
+    Ks,
+    width,
+    height,
+    eps2d,
+    radii,
+    conics,
+    comps,
+    v_means2d,
+    v_depths,
+    v_conics,
+    v_comps,
+    has_comp,
+    v_means,
+    v_quats,
+    v_scales,
+    v_view_parts,
+):
     """Backward of :func:`project_fwd` for the visible (radii > 0) entries.
 
     ``v_means`` [N,3], ``v_quats`` [N,4], ``v_scales`` [N,3] are written (summed over cameras);

@@ -24,18 +24,34 @@ def quat_to_rotmat(quats: Tensor) -> Tensor:
     w, x, y, z = torch.nn.functional.normalize(quats, dim=-1).unbind(-1)
     return torch.stack(
         [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
         ],
         dim=-1,
     ).reshape(quats.shape[:-1] + (3, 3))
 
 
 def project_torch(
-    means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor, viewmats: Tensor, Ks: Tensor,
-    width: int, height: int, eps2d: float, near_plane: float, far_plane: float,
-    radius_clip: float = 0.0, antialiased: bool = False,
+    means: Tensor,
+    quats: Tensor,
+    scales: Tensor,
+    opacities: Tensor,
+    viewmats: Tensor,
+    Ks: Tensor,
+    width: int,
+    height: int,
+    eps2d: float,
+    near_plane: float,
+    far_plane: float,
+    radius_clip: float = 0.0,
+    antialiased: bool = False,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Pure-torch projection (autograd); the reference for :func:`project_fused`."""
     R = quat_to_rotmat(quats)
@@ -87,8 +103,7 @@ class _ProjectFn(torch.autograd.Function):
     """Fused numba projection with an explicit backward."""
 
     @staticmethod
-    def forward(ctx, means, quats, scales, opacities, viewmats, Ks, width, height, eps2d, near, far,
-                radius_clip, antialiased):
+    def forward(ctx, means, quats, scales, opacities, viewmats, Ks, width, height, eps2d, near, far, radius_clip, antialiased):
         C, N = viewmats.shape[0], means.shape[0]
         dt = means.dtype
         npd = {torch.float32: np.float32, torch.float64: np.float64}[dt]
@@ -99,8 +114,21 @@ class _ProjectFn(torch.autograd.Function):
         depths = np.empty((C, N), npd)
         conics = np.empty((C, N, 3), npd)
         comps = np.empty((C, N), npd)
-        kp.project_fwd(*a, int(width), int(height), float(eps2d), float(near), float(far),
-                       float(radius_clip), bool(antialiased), radii, means2d, depths, conics, comps)
+        kp.project_fwd(
+            *a,
+            int(width),
+            int(height),
+            float(eps2d),
+            float(near),
+            float(far),
+            float(radius_clip),
+            bool(antialiased),
+            radii,
+            means2d,
+            depths,
+            conics,
+            comps,
+        )
         out = [torch.from_numpy(x) for x in (radii, means2d, depths, conics, comps)]
         ctx.save_for_backward(means, quats, scales, viewmats, Ks)
         ctx.np_out = (radii, conics, comps)
@@ -121,23 +149,46 @@ class _ProjectFn(torch.autograd.Function):
         v_quats = np.empty((N, 4), npd)
         v_scales = np.empty((N, 3), npd)
         parts = np.empty(((N + kp.CHUNK - 1) // kp.CHUNK, C, 12), np.float64)
-        kp.project_bwd(*a, width, height, eps2d, radii, conics, comps, *g, antialiased,
-                       v_means, v_quats, v_scales, parts)
+        kp.project_bwd(*a, width, height, eps2d, radii, conics, comps, *g, antialiased, v_means, v_quats, v_scales, parts)
         v_view = None
         if ctx.needs_input_grad[4]:
             red = np.empty((C, 12), np.float64)
             kp.reduce_view_grads(parts, red)
             v_view = torch.zeros((C, 4, 4), dtype=means.dtype)
             v_view[:, :3, :] = torch.from_numpy(red.astype(npd)).reshape(C, 3, 4)
-        return (torch.from_numpy(v_means), torch.from_numpy(v_quats), torch.from_numpy(v_scales), None,
-                v_view, None, None, None, None, None, None, None, None)
+        return (
+            torch.from_numpy(v_means),
+            torch.from_numpy(v_quats),
+            torch.from_numpy(v_scales),
+            None,
+            v_view,
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+        )
 
 
 def project_fused(
-    means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor, viewmats: Tensor, Ks: Tensor,
-    width: int, height: int, eps2d: float, near_plane: float, far_plane: float,
-    radius_clip: float = 0.0, antialiased: bool = False,
+    means: Tensor,
+    quats: Tensor,
+    scales: Tensor,
+    opacities: Tensor,
+    viewmats: Tensor,
+    Ks: Tensor,
+    width: int,
+    height: int,
+    eps2d: float,
+    near_plane: float,
+    far_plane: float,
+    radius_clip: float = 0.0,
+    antialiased: bool = False,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Numba projection (CPU tensors, all of one float dtype); same outputs as :func:`project_torch`."""
-    return _ProjectFn.apply(means, quats, scales, opacities, viewmats, Ks, width, height, eps2d,
-                            near_plane, far_plane, radius_clip, antialiased)
+    return _ProjectFn.apply(
+        means, quats, scales, opacities, viewmats, Ks, width, height, eps2d, near_plane, far_plane, radius_clip, antialiased
+    )

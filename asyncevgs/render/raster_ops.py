@@ -35,8 +35,16 @@ class Binning:
     tile_height: int
 
 
-def bin_gaussians(means2d: np.ndarray, conics: np.ndarray, opacities: np.ndarray, radii: np.ndarray,
-                  depths: np.ndarray, width: int, height: int, tile_size: int) -> Binning:
+def bin_gaussians(
+    means2d: np.ndarray,
+    conics: np.ndarray,
+    opacities: np.ndarray,
+    radii: np.ndarray,
+    depths: np.ndarray,
+    width: int,
+    height: int,
+    tile_size: int,
+) -> Binning:
     """Bin projected Gaussians ``[C, N, ...]`` into tiles, sorted by depth within each tile.
 
     A Gaussian goes to the tiles of gsplat's 3-sigma box that its alpha >= 1/255 ellipse actually
@@ -68,7 +76,7 @@ def bin_gaussians(means2d: np.ndarray, conics: np.ndarray, opacities: np.ndarray
     else:
         orders = []
         for c in range(C):
-            vis = np.flatnonzero(counts[c * N:(c + 1) * N])
+            vis = np.flatnonzero(counts[c * N : (c + 1) * N])
             orders.append(c * N + vis[np.argsort(depths[c, vis], kind="stable")])
         order = np.concatenate(orders).astype(np.int64) if orders else np.zeros(0, np.int64)
     n_tot = C * th * tw
@@ -77,8 +85,20 @@ def bin_gaussians(means2d: np.ndarray, conics: np.ndarray, opacities: np.ndarray
     flat_ids = np.empty(n_isect, np.int32)
     isect_rows = np.empty((n_isect, nbk), np.int32)
     isect_pos = np.empty(n_isect, np.int64)
-    kb.sort_into_tiles(order, bstart, scratch, scratch_rows, counts, gstart, n_tot, tile_offsets, flat_ids, isect_rows,
-                       isect_pos, numba.get_num_threads())
+    kb.sort_into_tiles(
+        order,
+        bstart,
+        scratch,
+        scratch_rows,
+        counts,
+        gstart,
+        n_tot,
+        tile_offsets,
+        flat_ids,
+        isect_rows,
+        isect_pos,
+        numba.get_num_threads(),
+    )
     return Binning(tile_offsets, flat_ids, isect_rows, counts, gstart, isect_pos, tw, th)
 
 
@@ -106,8 +126,25 @@ class _RasterFn(torch.autograd.Function):
         out_c = np.empty((C, height, width, D), npd)
         out_T = np.empty((C, height, width), npd)
         out_last = np.empty((C, height, width), np.int32)
-        kc.raster_fwd(m2, co, cl, op, bg, use_bg, binning.tile_offsets, binning.flat_ids, binning.isect_rows, width,
-                      height, tile_size, _consts(npd), out_c, out_T, out_last, numba.get_num_threads())
+        kc.raster_fwd(
+            m2,
+            co,
+            cl,
+            op,
+            bg,
+            use_bg,
+            binning.tile_offsets,
+            binning.flat_ids,
+            binning.isect_rows,
+            width,
+            height,
+            tile_size,
+            _consts(npd),
+            out_c,
+            out_T,
+            out_last,
+            numba.get_num_threads(),
+        )
         ctx.np_in = (m2, co, cl, op, bg, use_bg)
         ctx.np_out = (out_T, out_last)
         ctx.binning = binning
@@ -129,27 +166,73 @@ class _RasterFn(torch.autograd.Function):
         vc = vc.astype(npd, copy=False)
         va = _np(v_alphas).astype(npd, copy=False).reshape(C, height, width)
         isect = np.empty((len(b.flat_ids), kc.N_FIXED + D), npd)  # raster_bwd writes every row
-        kc.raster_bwd(m2, co, cl, op, bg, use_bg, b.tile_offsets, b.flat_ids, b.isect_rows, width, height, tile_size,
-                      _consts(npd), out_T, out_last, vc, va, bool(absgrad), isect, numba.get_num_threads())
+        kc.raster_bwd(
+            m2,
+            co,
+            cl,
+            op,
+            bg,
+            use_bg,
+            b.tile_offsets,
+            b.flat_ids,
+            b.isect_rows,
+            width,
+            height,
+            tile_size,
+            _consts(npd),
+            out_T,
+            out_last,
+            vc,
+            va,
+            bool(absgrad),
+            isect,
+            numba.get_num_threads(),
+        )
         v_means2d = np.empty((C, N, 2), npd)
         v_conics = np.empty((C, N, 3), npd)
         v_opac = np.empty((C, N), npd)
         v_abs = np.empty((C, N, 2), npd)
         v_cols = np.empty((C, N, D), npd)
-        kc.reduce_isect_grads(isect, b.isect_pos, b.gstart, v_means2d.reshape(C * N, 2), v_conics.reshape(C * N, 3),
-                              v_opac.reshape(C * N), v_abs.reshape(C * N, 2), v_cols.reshape(C * N, D))
+        kc.reduce_isect_grads(
+            isect,
+            b.isect_pos,
+            b.gstart,
+            v_means2d.reshape(C * N, 2),
+            v_conics.reshape(C * N, 3),
+            v_opac.reshape(C * N),
+            v_abs.reshape(C * N, 2),
+            v_cols.reshape(C * N, D),
+        )
         v_bg = None
         if use_bg and ctx.needs_input_grad[4]:
             v_bg = torch.from_numpy(np.einsum("chw,chwd->cd", out_T.astype(np.float64), vc.astype(np.float64)).astype(npd))
         if absgrad and ctx.means2d_ref is not None:
             ctx.means2d_ref.absgrad = torch.from_numpy(v_abs)
-        return (torch.from_numpy(v_means2d), torch.from_numpy(v_conics), torch.from_numpy(v_cols),
-                torch.from_numpy(v_opac), v_bg, None, None, None, None, None)
+        return (
+            torch.from_numpy(v_means2d),
+            torch.from_numpy(v_conics),
+            torch.from_numpy(v_cols),
+            torch.from_numpy(v_opac),
+            v_bg,
+            None,
+            None,
+            None,
+            None,
+            None,
+        )
 
 
-def rasterize_numba(means2d: Tensor, conics: Tensor, colors: Tensor, opacities: Tensor,
-                    backgrounds: Tensor | None, binning: Binning, width: int, height: int,
-                    tile_size: int, absgrad: bool = False) -> tuple[Tensor, Tensor]:
+def rasterize_numba(
+    means2d: Tensor,
+    conics: Tensor,
+    colors: Tensor,
+    opacities: Tensor,
+    backgrounds: Tensor | None,
+    binning: Binning,
+    width: int,
+    height: int,
+    tile_size: int,
+    absgrad: bool = False,
+) -> tuple[Tensor, Tensor]:
     """Composite ``[C, N]`` Gaussians: colours [C,H,W,D] and alphas [C,H,W,1] (differentiable)."""
-    return _RasterFn.apply(means2d, conics, colors, opacities, backgrounds, binning, width, height,
-                           tile_size, absgrad)
+    return _RasterFn.apply(means2d, conics, colors, opacities, backgrounds, binning, width, height, tile_size, absgrad)

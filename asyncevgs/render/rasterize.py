@@ -77,11 +77,29 @@ def rasterization(
         import gsplat  # lazy: never imported on the CPU paths
 
         return gsplat.rasterization(
-            means, quats, scales, opacities, colors, viewmats, Ks, width, height,
-            near_plane=near_plane, far_plane=far_plane, radius_clip=radius_clip, eps2d=eps2d,
-            sh_degree=sh_degree, packed=packed, tile_size=tile_size, backgrounds=backgrounds,
-            render_mode=render_mode, sparse_grad=sparse_grad, absgrad=absgrad,
-            rasterize_mode=rasterize_mode, channel_chunk=channel_chunk, **gsplat_kwargs,
+            means,
+            quats,
+            scales,
+            opacities,
+            colors,
+            viewmats,
+            Ks,
+            width,
+            height,
+            near_plane=near_plane,
+            far_plane=far_plane,
+            radius_clip=radius_clip,
+            eps2d=eps2d,
+            sh_degree=sh_degree,
+            packed=packed,
+            tile_size=tile_size,
+            backgrounds=backgrounds,
+            render_mode=render_mode,
+            sparse_grad=sparse_grad,
+            absgrad=absgrad,
+            rasterize_mode=rasterize_mode,
+            channel_chunk=channel_chunk,
+            **gsplat_kwargs,
         )
     if backend == "numba" and on_cuda:
         raise InputError("rasterization: backend 'numba' needs CPU tensors")
@@ -106,8 +124,8 @@ def rasterization(
 
     project = project_torch if backend == "torch" else project_fused
     radii, means2d, depths, conics, comps = project(
-        means, quats, scales, opacities, viewmats, Ks, width, height, eps2d, near_plane, far_plane,
-        radius_clip, antialiased)
+        means, quats, scales, opacities, viewmats, Ks, width, height, eps2d, near_plane, far_plane, radius_clip, antialiased
+    )
     opac = opacities[None, :].expand(C, N)
     if antialiased:
         opac = opac * comps
@@ -128,28 +146,49 @@ def rasterization(
 
     tw, th = math.ceil(width / tile_size), math.ceil(height / tile_size)
     meta: dict[str, Any] = {
-        "batch_ids": None, "camera_ids": None, "gaussian_ids": None, "radii": radii,
-        "means2d": means2d, "depths": depths, "conics": conics, "opacities": opac,
-        "tile_width": tw, "tile_height": th, "width": width, "height": height,
-        "tile_size": tile_size, "n_batches": 1, "n_cameras": C,
+        "batch_ids": None,
+        "camera_ids": None,
+        "gaussian_ids": None,
+        "radii": radii,
+        "means2d": means2d,
+        "depths": depths,
+        "conics": conics,
+        "opacities": opac,
+        "tile_width": tw,
+        "tile_height": th,
+        "width": width,
+        "height": height,
+        "tile_size": tile_size,
+        "n_batches": 1,
+        "n_cameras": C,
     }
     if backend == "torch":
         render_colors, render_alphas = rasterize_torch(
-            means2d, conics, colors, opac, radii, depths, backgrounds, width, height, tile_size)
+            means2d, conics, colors, opac, radii, depths, backgrounds, width, height, tile_size
+        )
     else:
-        b = bin_gaussians(means2d.detach().numpy(), conics.detach().numpy(), opac.detach().numpy(),
-                          radii.numpy(), depths.detach().numpy(), width, height, tile_size)
-        meta.update({
-            "tiles_per_gauss": torch.from_numpy(b.counts).reshape(C, N),
-            "flatten_ids": torch.from_numpy(b.flat_ids),
-            "isect_offsets": torch.from_numpy(b.tile_offsets[:-1].astype("int32")).reshape(C, th, tw),
-        })
+        b = bin_gaussians(
+            means2d.detach().numpy(),
+            conics.detach().numpy(),
+            opac.detach().numpy(),
+            radii.numpy(),
+            depths.detach().numpy(),
+            width,
+            height,
+            tile_size,
+        )
+        meta.update(
+            {
+                "tiles_per_gauss": torch.from_numpy(b.counts).reshape(C, N),
+                "flatten_ids": torch.from_numpy(b.flat_ids),
+                "isect_offsets": torch.from_numpy(b.tile_offsets[:-1].astype("int32")).reshape(C, th, tw),
+            }
+        )
         render_colors, render_alphas = rasterize_numba(
-            means2d, conics, colors.contiguous(), opac.contiguous(), backgrounds, b, width, height,
-            tile_size, absgrad)
+            means2d, conics, colors.contiguous(), opac.contiguous(), backgrounds, b, width, height, tile_size, absgrad
+        )
     if render_mode in ("ED", "RGB+ED"):
-        render_colors = torch.cat(
-            [render_colors[..., :-1], render_colors[..., -1:] / render_alphas.clamp(min=1e-10)], dim=-1)
+        render_colors = torch.cat([render_colors[..., :-1], render_colors[..., -1:] / render_alphas.clamp(min=1e-10)], dim=-1)
     return render_colors, render_alphas, meta
 
 

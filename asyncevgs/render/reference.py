@@ -39,8 +39,16 @@ def composite_dense(pix: Tensor, means2d: Tensor, conics: Tensor, colors: Tensor
 
 
 def rasterize_torch(
-    means2d: Tensor, conics: Tensor, colors: Tensor, opacities: Tensor, radii: Tensor, depths: Tensor,
-    backgrounds: Tensor | None, width: int, height: int, tile_size: int = 16,
+    means2d: Tensor,
+    conics: Tensor,
+    colors: Tensor,
+    opacities: Tensor,
+    radii: Tensor,
+    depths: Tensor,
+    backgrounds: Tensor | None,
+    width: int,
+    height: int,
+    tile_size: int = 16,
 ) -> tuple[Tensor, Tensor]:
     """Tiled pure-torch compositing of ``[C, N]`` projected Gaussians.
 

@@ -337,7 +337,9 @@ class EventSimulator:
         npix = self.width * self.height
         pix, t, inten = np.asarray(pix).ravel(), np.asarray(t).ravel(), np.asarray(inten).ravel()
         if not (len(pix) == len(t) == len(inten)):
-            raise InputError(f"EventSimulator.step_with_samples: pix, t, intensity lengths differ ({len(pix)}, {len(t)}, {len(inten)})")
+            raise InputError(
+                f"EventSimulator.step_with_samples: pix, t, intensity lengths differ ({len(pix)}, {len(t)}, {len(inten)})"
+            )
         if len(pix) == 0:
             return self._no_start, _NO_F, _NO_F, _NO_F
         if not (np.issubdtype(pix.dtype, np.integer) and np.issubdtype(t.dtype, np.integer)):

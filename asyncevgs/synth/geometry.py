@@ -37,7 +37,9 @@ class Geometry:
     tex: list[int] = field(default_factory=list)
     tint: list[tuple[float, float, float]] = field(default_factory=list)
 
-    def add_quad(self, o: Vec3, u: Vec3, v: Vec3, tex: int, su: float = 1.0, sv: float = 1.0, tint: Vec3 = (1.0, 1.0, 1.0)) -> None:
+    def add_quad(
+        self, o: Vec3, u: Vec3, v: Vec3, tex: int, su: float = 1.0, sv: float = 1.0, tint: Vec3 = (1.0, 1.0, 1.0)
+    ) -> None:
         """Parallelogram with corner ``o`` and edges ``u``, ``v`` (metres); texture repeated su x sv times."""
         o, u, v = (np.asarray(a, np.float64) for a in (o, u, v))
         n = np.cross(u, v)

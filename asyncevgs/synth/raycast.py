@@ -169,7 +169,9 @@ def _sample(
     """Trace one ray through image point (px, py); returns (r, g, b, depth z, primitive or -1).
 
     ``foot_ss``: the ray stands for 1/foot_ss of the pixel's width (sets the mip footprint)."""
-    best, hit, hu, hv, nx, ny, nz, dx, dy, dz, dnorm = _intersect(px, py, fx, fy, cx, cy, Rwc, C, active, na, bbox, kind, params, uvscale)
+    best, hit, hu, hv, nx, ny, nz, dx, dy, dz, dnorm = _intersect(
+        px, py, fx, fy, cx, cy, Rwc, C, active, na, bbox, kind, params, uvscale
+    )
     r, g, b_ = _shade(best, hit, hu, hv, nx, ny, nz, dx, dy, dz, dnorm, foot_ss, fx, density, tex, tint, texels, offsets,
                       sizes, light, ambient, diffuse, background, tmp, tmp2)  # fmt: skip
     return r, g, b_, (best if hit >= 0 else 0.0), hit

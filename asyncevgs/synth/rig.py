@@ -131,7 +131,7 @@ class Rig:
             std = np.sqrt(self.rgb.shot_noise * np.maximum(x, 0.0) + self.rgb.read_noise**2)
             x = x + std * rng.standard_normal(x.shape)
         x = np.clip(x, 0.0, None)
-        x = x / (1.0 + 0.15 * x)  * 1.15  # soft shoulder: highlights compress instead of clipping hard
+        x = x / (1.0 + 0.15 * x) * 1.15  # soft shoulder: highlights compress instead of clipping hard
         y = np.clip(x, 0.0, 1.0) ** (1.0 / self.rgb.gamma)
         return np.clip(np.rint(y * 255.0), 0, 255).astype(np.uint8)
 

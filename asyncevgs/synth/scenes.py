@@ -249,7 +249,9 @@ def _fine_structure(g: Geometry, rng: np.random.Generator, tex: Callable[[], int
                 for c in range(nc):
                     px = gx + c * cw + 0.5 * (1 - fill) * cw + float(rng.uniform(-0.03, 0.03)) * cw
                     py = gy + r * ch + 0.5 * (1 - fill) * ch
-                    g.add_box((px, py, depth - out - 0.01), (px + fill * cw, py + fill * ch, depth - 0.01), t, 2.0 / (fill * cw), c_)
+                    g.add_box(
+                        (px, py, depth - out - 0.01), (px + fill * cw, py + fill * ch, depth - 0.01), t, 2.0 / (fill * cw), c_
+                    )
         elif kind == "slats":
             z = depth * float(rng.uniform(0.2, 0.6))
             w = z * float(rng.uniform(0.3, 0.9))

@@ -116,7 +116,9 @@ def _exposure_poses(sweep: Sweep, s0: float, s1: float, n: int) -> list[np.ndarr
     return [sweep.pose(s) for s in np.linspace(s0, s1, n)]
 
 
-def _calibrate(cfg: SimConfig, preset: ScenePreset, shake: Shake, rig: Rig, points: np.ndarray, frame_s: np.ndarray) -> tuple[Sweep, float, list[float]]:
+def _calibrate(
+    cfg: SimConfig, preset: ScenePreset, shake: Shake, rig: Rig, points: np.ndarray, frame_s: np.ndarray
+) -> tuple[Sweep, float, list[float]]:
     """Pick the shake amplitude (and if needed a shorter exposure) that gives the target mean blur."""
 
     def make(a: float) -> Sweep:
@@ -239,7 +241,9 @@ class _Run:
     sweep: Sweep
     clock: Callable[[], float]
     bar: dict
-    timing: dict = field(default_factory=lambda: {"render_rgb_s": 0.0, "render_events_s": 0.0, "refine_s": 0.0, "esim_s": 0.0, "write_s": 0.0})
+    timing: dict = field(
+        default_factory=lambda: {"render_rgb_s": 0.0, "render_events_s": 0.0, "refine_s": 0.0, "esim_s": 0.0, "write_s": 0.0}
+    )
     cams: list = field(default_factory=list)  # gt/cameras.json entries
 
     def event_pose(self, t_us: int) -> np.ndarray:
@@ -287,10 +291,16 @@ def _simulate_into(cfg: SimConfig, esim_cfg: EsimConfig, root: Path, progress: b
     write_json(root / "scene.json", scene_json)
     write_json(root / "gt" / "cameras.json", run.cams)
     write_json(root / "gt" / "rig.json", rig.to_json())
-    stats_json = dict(stats, exposure_s=exposure, blur_px_mean=float(np.mean(blur_px)), shake_rot_deg=sweep.rot_deg, rgb_frames=n_frames)
+    stats_json = dict(
+        stats, exposure_s=exposure, blur_px_mean=float(np.mean(blur_px)), shake_rot_deg=sweep.rot_deg, rgb_frames=n_frames
+    )
     write_json(root / "gt" / "sim_stats.json", stats_json)
     evimg = event_image(Events.concatenate(win_events), EW, EH)
-    tiles = [("blurred rgb", blurred[mid]), ("sharp gt", sharp[mid]), (f"events ({(win[1] - win[0]) / 1e3:.1f} ms at mid-exposure)", evimg)]
+    tiles = [
+        ("blurred rgb", blurred[mid]),
+        ("sharp gt", sharp[mid]),
+        (f"events ({(win[1] - win[0]) / 1e3:.1f} ms at mid-exposure)", evimg),
+    ]
     if gt_mid_frame is not None:
         tiles.append(("event-camera gt", gt_mid_frame))
     write_image(root / "gt" / "contact_sheet.png", contact_sheet(tiles, tile_height=max(H, EH)))
@@ -310,7 +320,9 @@ def _rgb_frames(run: _Run, frame_s: np.ndarray, exposure: float, blur_px: list[f
         t0 = clock()
         views = [dict(K=rig.K_rgb, camera_from_world=sweep.pose(s0 + (j + 0.5) / n_sub * (s1 - s0)), width=W, height=H,
                       ss=1, jitter=_r2(k * 64 + j)) for j in range(n_sub)]  # fmt: skip
-        views.append(dict(K=rig.K_rgb, camera_from_world=sweep.pose(frame_s[k]), width=W, height=H, ss=cfg.sharp_ss, adaptive=True))
+        views.append(
+            dict(K=rig.K_rgb, camera_from_world=sweep.pose(frame_s[k]), width=W, height=H, ss=cfg.sharp_ss, adaptive=True)
+        )
         renders = run.renderer.render_many(views, cfg.threads)
         acc = np.zeros((H, W, 3), np.float64)
         for rgb, _ in renders[:-1]:
@@ -452,6 +464,8 @@ def _test_views(run: _Run, preset: ScenePreset) -> list[dict]:
         write_image(run.root / "rgb_test" / f"{k:06d}.png", rig.rgb_response(rgb, None))
         ts = float(rig.rgb_clock(cfg.duration_s + 1.0 + 0.5 * k))
         meta.append({"file": f"rgb_test/{k:06d}.png", "t_s": ts})
-        run.cams.append(_frame_entry(f"rgb_test/{k:06d}", "rgb", (W, H), rig.K_rgb, T, f"rgb_test/{k:06d}.png", t_rgb_s=ts, test=True))
+        run.cams.append(
+            _frame_entry(f"rgb_test/{k:06d}", "rgb", (W, H), rig.K_rgb, T, f"rgb_test/{k:06d}.png", t_rgb_s=ts, test=True)
+        )
     run.timing["render_rgb_s"] += run.clock() - t0
     return meta

@@ -83,7 +83,6 @@ class Sweep:
         d[:3, 3] = self.trans_m * sh[3:]
         return d @ T
 
-
     def poses(self, t: np.ndarray) -> np.ndarray:
         """:meth:`pose` at many times at once, [N, 4, 4] (equal to it up to float rounding)."""
         t = np.asarray(t, np.float64).ravel()

@@ -39,8 +39,9 @@ class Train:
     """A poses folder written by 'asyncevgs poses'."""
     out: Path
     """The run folder to write."""
-    method: Literal["3dgs", "deblurgs", "lsenerf", "ours", "ours-no-pose-opt", "ours-no-reg-r", "ours-no-struct",
-                    "ours-no-reg-e"] = "3dgs"
+    method: Literal[
+        "3dgs", "deblurgs", "lsenerf", "ours", "ours-no-pose-opt", "ours-no-reg-r", "ours-no-struct", "ours-no-reg-e"
+    ] = "3dgs"
     """The method (see above)."""
     preset: Literal["cpu", "paper"] = "cpu"
     """Schedule, resolution and Gaussian cap (cpu) or the paper's Stage 1 (paper, needs --device cuda)."""
@@ -83,19 +84,28 @@ class Train:
 
         cfg = preset(self.preset, self.method)
         s2 = cfg.stage2
-        flags = {"no_pose_opt": self.no_pose_opt, "no_reg_r": self.no_reg_r, "no_struct": self.no_struct,
-                 "no_reg_e": self.no_reg_e}
+        flags = {
+            "no_pose_opt": self.no_pose_opt,
+            "no_reg_r": self.no_reg_r,
+            "no_struct": self.no_struct,
+            "no_reg_e": self.no_reg_e,
+        }
         used = [k for k, v in flags.items() if v]
         if used and not self.method.startswith("ours"):
             raise InputError(f"--{used[0].replace('_', '-')} is an ablation of ours, not of {self.method}")
         if (self.contrast is not None or self.learn_contrast) and not is_event_method(self.method):
             raise InputError(f"--contrast / --learn-contrast need an event method (lsenerf, ours), not {self.method}")
         zero = {k: 0.0 for k, on in (("reg_r", self.no_reg_r), ("struct", self.no_struct), ("reg_e", self.no_reg_e)) if on}
-        s2 = dataclasses.replace(s2, weights=dataclasses.replace(s2.weights, **zero),
-                                 pose_opt=s2.pose_opt and not self.no_pose_opt, learn_contrast=self.learn_contrast,
-                                 contrast=self.contrast if self.contrast is not None else s2.contrast)
-        cfg = dataclasses.replace(cfg, seed=self.seed, threads=self.threads, stage2=s2,
-                                  deblur=dataclasses.replace(cfg.deblur, motion=self.motion))
+        s2 = dataclasses.replace(
+            s2,
+            weights=dataclasses.replace(s2.weights, **zero),
+            pose_opt=s2.pose_opt and not self.no_pose_opt,
+            learn_contrast=self.learn_contrast,
+            contrast=self.contrast if self.contrast is not None else s2.contrast,
+        )
+        cfg = dataclasses.replace(
+            cfg, seed=self.seed, threads=self.threads, stage2=s2, deblur=dataclasses.replace(cfg.deblur, motion=self.motion)
+        )
         if self.device is not None:
             cfg = dataclasses.replace(cfg, device=self.device)
         return cfg
@@ -103,11 +113,22 @@ class Train:
     def run(self) -> int:
         from asyncevgs.train.run import train_run
 
-        s = train_run(self.scene, self.poses, self.out, self.config(), resume=self.resume, overwrite=self.overwrite,
-                      stop_at=self.max_steps, progress=not self.no_progress, stage1=self.stage1)
+        s = train_run(
+            self.scene,
+            self.poses,
+            self.out,
+            self.config(),
+            resume=self.resume,
+            overwrite=self.overwrite,
+            stop_at=self.max_steps,
+            progress=not self.no_progress,
+            stage1=self.stage1,
+        )
         state = "done" if s["complete"] else f"stopped at step {s['steps']} of {s['max_steps']}"
-        print(f"{self.method}: {state}, {s['num_gaussians']:,} Gaussians, {s['train_seconds']:.1f} s "
-              f"({s['ms_per_step']:.1f} ms/step), skipped {s['skipped_steps']} steps; wrote {self.out}")
+        print(
+            f"{self.method}: {state}, {s['num_gaussians']:,} Gaussians, {s['train_seconds']:.1f} s "
+            f"({s['ms_per_step']:.1f} ms/step), skipped {s['skipped_steps']} steps; wrote {self.out}"
+        )
         return 0
 
 

@@ -11,10 +11,17 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-Method = Literal["3dgs", "deblurgs", "lsenerf", "ours", "ours-no-pose-opt", "ours-no-reg-r", "ours-no-struct",
-                 "ours-no-reg-e"]
-METHODS: tuple[str, ...] = ("3dgs", "deblurgs", "lsenerf", "ours", "ours-no-pose-opt", "ours-no-reg-r",
-                            "ours-no-struct", "ours-no-reg-e")
+Method = Literal["3dgs", "deblurgs", "lsenerf", "ours", "ours-no-pose-opt", "ours-no-reg-r", "ours-no-struct", "ours-no-reg-e"]
+METHODS: tuple[str, ...] = (
+    "3dgs",
+    "deblurgs",
+    "lsenerf",
+    "ours",
+    "ours-no-pose-opt",
+    "ours-no-reg-r",
+    "ours-no-struct",
+    "ours-no-reg-e",
+)
 # the ablations: which part of ``ours`` each one turns off
 ABLATIONS = {"ours-no-pose-opt": "pose_opt", "ours-no-reg-r": "reg_r", "ours-no-struct": "struct", "ours-no-reg-e": "reg_e"}
 
@@ -146,8 +153,13 @@ class TrainConfig:
 
 def _cpu_strategy(steps: int) -> StrategyConfig:
     # gsplat's schedule (refine 500-15000 every 100, reset every 3000 of 30k) shrunk to a short run
-    return StrategyConfig(refine_start_iter=max(steps // 15, 20), refine_stop_iter=steps * 11 // 15, refine_every=50,
-                          reset_every=int(steps * 0.4), cap_max=20_000)
+    return StrategyConfig(
+        refine_start_iter=max(steps // 15, 20),
+        refine_stop_iter=steps * 11 // 15,
+        refine_every=50,
+        reset_every=int(steps * 0.4),
+        cap_max=20_000,
+    )
 
 
 # the cpu preset of ours: Stage 2 steps (one RGB view and one event-view pair each) and Stage 1's (deblurgs)
@@ -167,17 +179,35 @@ def _cpu(method: Method) -> TrainConfig:
         s2 = dataclasses.replace(s2, stage1_steps=CPU_STAGE2["stage1_steps"])
     if is_event_method(method):  # gsplat's pose lr is for 30k steps: the same movement budget in fewer
         s2 = dataclasses.replace(s2, pose_lr=s2.pose_lr * 30_000 / steps)
-    return _with_method(TrainConfig(
-        method=method, preset="cpu", max_steps=steps, max_width=320, sh_degree_interval=max(steps // 6, 1),
-        strategy=_cpu_strategy(steps), checkpoint_every=250, stage2=s2,
-    ))
+    return _with_method(
+        TrainConfig(
+            method=method,
+            preset="cpu",
+            max_steps=steps,
+            max_width=320,
+            sh_degree_interval=max(steps // 6, 1),
+            strategy=_cpu_strategy(steps),
+            checkpoint_every=250,
+            stage2=s2,
+        )
+    )
 
 
 def _paper(method: Method) -> TrainConfig:
     # Stage 1 10k iterations, Stage 2 30k (paper Sec. 4), gsplat's learning rates and densification
     steps = 30_000 if method.startswith("ours") else 10_000
-    return _with_method(TrainConfig(method=method, preset="paper", max_steps=steps, max_width=0, device="cuda",
-                                    checkpoint_every=1000, log_every=50, stage2=Stage2Config(stage1_steps=10_000)))
+    return _with_method(
+        TrainConfig(
+            method=method,
+            preset="paper",
+            max_steps=steps,
+            max_width=0,
+            device="cuda",
+            checkpoint_every=1000,
+            log_every=50,
+            stage2=Stage2Config(stage1_steps=10_000),
+        )
+    )
 
 
 def _with_method(cfg: TrainConfig) -> TrainConfig:
@@ -185,8 +215,7 @@ def _with_method(cfg: TrainConfig) -> TrainConfig:
     zeroes its loss weight or turns pose refinement off."""
     s2 = cfg.stage2
     if cfg.method == "lsenerf":
-        s2 = dataclasses.replace(s2, pose_opt=False,
-                                 weights=dataclasses.replace(s2.weights, struct=0.0, reg_r=0.0, reg_e=0.0))
+        s2 = dataclasses.replace(s2, pose_opt=False, weights=dataclasses.replace(s2.weights, struct=0.0, reg_r=0.0, reg_e=0.0))
     off = ABLATIONS.get(cfg.method)
     if off == "pose_opt":
         s2 = dataclasses.replace(s2, pose_opt=False)
@@ -203,8 +232,15 @@ def stage1_config(cfg: TrainConfig) -> TrainConfig:
     n = cfg.stage2.stage1_steps
     if cfg.preset == "cpu":
         base = dataclasses.replace(base, strategy=_cpu_strategy(n), sh_degree_interval=max(n // 6, 1))
-    return dataclasses.replace(base, max_steps=n, seed=cfg.seed, device=cfg.device, threads=cfg.threads,
-                               max_width=cfg.stage2.stage1_max_width or cfg.max_width, deblur=cfg.deblur)
+    return dataclasses.replace(
+        base,
+        max_steps=n,
+        seed=cfg.seed,
+        device=cfg.device,
+        threads=cfg.threads,
+        max_width=cfg.stage2.stage1_max_width or cfg.max_width,
+        deblur=cfg.deblur,
+    )
 
 
 PRESETS = {"cpu": _cpu, "paper": _paper}
@@ -224,5 +260,10 @@ def from_json(d: dict[str, Any]) -> TrainConfig:
     d = dict(d)
     s2 = dict(d.pop("stage2", {}) or {})
     weights = LossWeights(**s2.pop("weights", {}))
-    return TrainConfig(lr=LRConfig(**d.pop("lr")), strategy=StrategyConfig(**d.pop("strategy")),
-                       deblur=DeblurConfig(**d.pop("deblur")), stage2=Stage2Config(weights=weights, **s2), **d)
+    return TrainConfig(
+        lr=LRConfig(**d.pop("lr")),
+        strategy=StrategyConfig(**d.pop("strategy")),
+        deblur=DeblurConfig(**d.pop("deblur")),
+        stage2=Stage2Config(weights=weights, **s2),
+        **d,
+    )

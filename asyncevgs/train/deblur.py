@@ -74,8 +74,13 @@ class DeblurMLP(nn.Module):
 
 
 def sub_frame_gaussians(
-    mlp: DeblurMLP, means: Tensor, log_scales: Tensor, quats: Tensor, cam_centre: Tensor,
-    centre: Tensor, scale: float,
+    mlp: DeblurMLP,
+    means: Tensor,
+    log_scales: Tensor,
+    quats: Tensor,
+    cam_centre: Tensor,
+    centre: Tensor,
+    scale: float,
 ) -> list[tuple[Tensor, Tensor, Tensor]]:
     """The N sub-frames' (means [N,3], linear scales [N,3], quats [N,4]) for one view.
 

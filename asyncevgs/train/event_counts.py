@@ -23,13 +23,13 @@ _I16 = np.iinfo(np.int16)
 
 def count_image(x: np.ndarray, y: np.ndarray, p: np.ndarray, width: int, height: int) -> np.ndarray:
     """ON minus OFF counts [H, W] (int64) of events x, y, p [N] (pure numpy reference)."""
-    out = np.bincount(y.astype(np.int64) * width + x.astype(np.int64), weights=p.astype(np.float64),
-                      minlength=width * height)
+    out = np.bincount(y.astype(np.int64) * width + x.astype(np.int64), weights=p.astype(np.float64), minlength=width * height)
     return np.rint(out).astype(np.int64).reshape(height, width)
 
 
-def build_event_counts(event_path: str | Path, times_us: Sequence[int], width: int, height: int, out: str | Path,
-                       chunk_events: int = 2_000_000) -> Path:
+def build_event_counts(
+    event_path: str | Path, times_us: Sequence[int], width: int, height: int, out: str | Path, chunk_events: int = 2_000_000
+) -> Path:
     """Write the counts of every window between consecutive ``times_us`` (strictly increasing,
     event clock) to ``out`` (.npy, int16 [P, H, W], P = len(times) - 1), atomically; returns ``out``.
     The sensor size (width, height) is the caller's (events.size.resolve_sensor_size)."""

@@ -73,8 +73,10 @@ class EventViews(Views):
 def load_event_views(frames: list[dict[str, Any]], paths: list[Path], max_width: int) -> EventViews:
     """Event views from cameras.json event frames and their PNG paths (sorted by ``t_us``)."""
     if len(frames) < 2:
-        raise InputError(f"Stage 2 needs at least 2 event views in cameras.json, found {len(frames)} "
-                         "(write them with 'asyncevgs poses --frames E2V_DIR')")
+        raise InputError(
+            f"Stage 2 needs at least 2 event views in cameras.json, found {len(frames)} "
+            "(write them with 'asyncevgs poses --frames E2V_DIR')"
+        )
     missing = [f["name"] for f in frames if not isinstance(f.get("t_us"), int)]
     if missing:
         raise InputError(f"event views without an integer t_us: {', '.join(missing[:3])}")
@@ -92,8 +94,15 @@ def load_event_views(frames: list[dict[str, Any]], paths: list[Path], max_width:
     imgs = np.stack([load_image(p, factor, (w, h)).mean(axis=-1, keepdims=True) for p in paths])
     Ks = np.stack([scale_K(f["K"], factor) for f in frames])
     vm = np.stack([np.asarray(f["camera_from_world"], np.float64) for f in frames])
-    return EventViews([f["name"] for f in frames], torch.from_numpy(imgs), torch.from_numpy(vm).float(),
-                      torch.from_numpy(Ks).float(), factor, t_us=t, sensor=(w, h))
+    return EventViews(
+        [f["name"] for f in frames],
+        torch.from_numpy(imgs),
+        torch.from_numpy(vm).float(),
+        torch.from_numpy(Ks).float(),
+        factor,
+        t_us=t,
+        sensor=(w, h),
+    )
 
 
 def _file_key(path: Path) -> dict[str, Any]:
@@ -113,10 +122,16 @@ def _file_key(path: Path) -> dict[str, Any]:
 def attach_counts(ev: EventViews, event_path: Path, width: int, height: int, cache_dir: Path) -> None:
     """Attach the counts of every consecutive event-view window, from ``cache_dir`` or built there."""
     if ev.sensor != (width, height):
-        raise InputError(f"cameras.json's event views are {ev.sensor[0]}x{ev.sensor[1]} but the event sensor is "
-                         f"{width}x{height}", event_path)
-    key = {**_file_key(Path(event_path)), "width": width, "height": height,
-           "times_sha256": hashlib.sha256(ev.t_us.tobytes()).hexdigest(), "n_times": len(ev.t_us)}
+        raise InputError(
+            f"cameras.json's event views are {ev.sensor[0]}x{ev.sensor[1]} but the event sensor is {width}x{height}", event_path
+        )
+    key = {
+        **_file_key(Path(event_path)),
+        "width": width,
+        "height": height,
+        "times_sha256": hashlib.sha256(ev.t_us.tobytes()).hexdigest(),
+        "n_times": len(ev.t_us),
+    }
     cache = Path(cache_dir) / "event_counts.npy"
     meta = Path(cache_dir) / "event_counts.json"
     if not (cache.is_file() and meta.is_file() and _read(meta) == key):

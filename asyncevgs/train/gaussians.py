@@ -60,8 +60,12 @@ def init_params(xyz: np.ndarray, rgb: np.ndarray, cfg: TrainConfig, generator: t
     sh = torch.zeros((n, k, 3))
     sh[:, 0, :] = rgb_to_sh(torch.from_numpy(np.asarray(rgb, np.float32)))
     p = {
-        "means": means, "scales": scales, "quats": quats, "opacities": opac,
-        "sh0": sh[:, :1, :].contiguous(), "shN": sh[:, 1:, :].contiguous(),
+        "means": means,
+        "scales": scales,
+        "quats": quats,
+        "opacities": opac,
+        "sh0": sh[:, :1, :].contiguous(),
+        "shN": sh[:, 1:, :].contiguous(),
     }
     return torch.nn.ParameterDict({k: torch.nn.Parameter(v) for k, v in p.items()})
 
@@ -69,13 +73,14 @@ def init_params(xyz: np.ndarray, rgb: np.ndarray, cfg: TrainConfig, generator: t
 def make_optimizers(params: torch.nn.ParameterDict, cfg: TrainConfig, scale: float) -> dict[str, torch.optim.Optimizer]:
     """One Adam per parameter group (gsplat's layout; eps 1e-15 as simple_trainer)."""
     lrs = {
-        "means": cfg.lr.means * scale, "scales": cfg.lr.scales, "quats": cfg.lr.quats,
-        "opacities": cfg.lr.opacities, "sh0": cfg.lr.sh0, "shN": cfg.lr.shN,
+        "means": cfg.lr.means * scale,
+        "scales": cfg.lr.scales,
+        "quats": cfg.lr.quats,
+        "opacities": cfg.lr.opacities,
+        "sh0": cfg.lr.sh0,
+        "shN": cfg.lr.shN,
     }
-    return {
-        name: torch.optim.Adam([{"params": params[name], "lr": lr, "name": name}], eps=1e-15)
-        for name, lr in lrs.items()
-    }
+    return {name: torch.optim.Adam([{"params": params[name], "lr": lr, "name": name}], eps=1e-15) for name, lr in lrs.items()}
 
 
 def means_lr(cfg: TrainConfig, scale: float, step: int) -> float:
@@ -87,18 +92,33 @@ def activated(params: torch.nn.ParameterDict, sh_degree: int) -> dict[str, Tenso
     """The renderer's inputs: linear scales, [0,1] opacities, SH colours [N,K,3] up to ``sh_degree``."""
     colors = torch.cat([params["sh0"], params["shN"]], dim=1)
     return {
-        "means": params["means"], "quats": params["quats"], "scales": torch.exp(params["scales"]),
-        "opacities": torch.sigmoid(params["opacities"]), "colors": colors[:, : (sh_degree + 1) ** 2],
+        "means": params["means"],
+        "quats": params["quats"],
+        "scales": torch.exp(params["scales"]),
+        "opacities": torch.sigmoid(params["opacities"]),
+        "colors": colors[:, : (sh_degree + 1) ** 2],
     }
 
 
-def render_gaussians(g: dict[str, Tensor], viewmat: Tensor, K: Tensor, width: int, height: int,
-                     sh_degree: int | None) -> tuple[Tensor, dict]:
+def render_gaussians(
+    g: dict[str, Tensor], viewmat: Tensor, K: Tensor, width: int, height: int, sh_degree: int | None
+) -> tuple[Tensor, dict]:
     """One camera's render [1,H,W,3] (unclamped) and meta of renderer inputs ``g`` (see :func:`activated`)."""
     from asyncevgs.render import rasterization
 
-    img, _, info = rasterization(g["means"], g["quats"], g["scales"], g["opacities"], g["colors"], viewmat[None],
-                                 K[None], width, height, sh_degree=sh_degree, packed=False)
+    img, _, info = rasterization(
+        g["means"],
+        g["quats"],
+        g["scales"],
+        g["opacities"],
+        g["colors"],
+        viewmat[None],
+        K[None],
+        width,
+        height,
+        sh_degree=sh_degree,
+        packed=False,
+    )
     return img, info
 
 

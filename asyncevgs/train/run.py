@@ -92,9 +92,13 @@ def load_training_data(scene_dir: Path, poses_dir: Path, cfg: TrainConfig) -> tu
 
 
 def splats_payload(trainer) -> dict[str, Any]:
-    return {"params": {k: v.detach().cpu().clone() for k, v in trainer.params.items()},
-            "sh_degree": trainer.cfg.sh_degree, "method": trainer.cfg.method, "step": trainer.step,
-            "scene_scale": trainer.scale}
+    return {
+        "params": {k: v.detach().cpu().clone() for k, v in trainer.params.items()},
+        "sh_degree": trainer.cfg.sh_degree,
+        "method": trainer.cfg.method,
+        "step": trainer.step,
+        "scene_scale": trainer.scale,
+    }
 
 
 def export_ply(path: Path, params: dict[str, torch.Tensor]) -> None:
@@ -102,8 +106,16 @@ def export_ply(path: Path, params: dict[str, torch.Tensor]) -> None:
     from gsplat.exporter import export_splats
 
     with atomic_path(path) as tmp:
-        export_splats(params["means"], params["scales"], params["quats"], params["opacities"], params["sh0"],
-                      params["shN"], format="ply", save_to=str(tmp))
+        export_splats(
+            params["means"],
+            params["scales"],
+            params["quats"],
+            params["opacities"],
+            params["sh0"],
+            params["shN"],
+            format="ply",
+            save_to=str(tmp),
+        )
 
 
 def _trim_log(path: Path, step: int) -> None:
@@ -159,18 +171,32 @@ def load_event_data(scene_dir: Path, poses_dir: Path, cfg: TrainConfig) -> Event
         raise InputError(f"{cfg.method} needs the scene's event file (events.<ext>) for the event counts", scene_dir)
     size = scene_sensor_size(scene)
     if size is None or events.sensor != (size.width, size.height):
-        raise InputError(f"cameras.json's event views are {events.sensor[0]}x{events.sensor[1]} but the event sensor "
-                         f"is {size.width}x{size.height} ({size.source})" if size else "event sensor size unknown",
-                         poses.root / "cameras.json")
+        raise InputError(
+            f"cameras.json's event views are {events.sensor[0]}x{events.sensor[1]} but the event sensor "
+            f"is {size.width}x{size.height} ({size.source})"
+            if size
+            else "event sensor size unknown",
+            poses.root / "cameras.json",
+        )
     by_name = {f["name"]: f for f in ev_frames}
-    return EventData(events, [by_name[n] for n in events.names], scene.events, size.width, size.height,
-                     scene.contrast_threshold)
+    return EventData(events, [by_name[n] for n in events.names], scene.events, size.width, size.height, scene.contrast_threshold)
 
 
-def train_run(scene_dir: str | Path, poses_dir: str | Path, run_dir: str | Path, cfg: TrainConfig, *,
-              resume: bool = False, overwrite: bool = False, stop_at: int | None = None,
-              progress: bool = True, tensorboard: bool = True, on_step=None, stage1: str | Path | None = None,
-              cache_dir: str | Path | None = None) -> dict[str, Any]:
+def train_run(
+    scene_dir: str | Path,
+    poses_dir: str | Path,
+    run_dir: str | Path,
+    cfg: TrainConfig,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    stop_at: int | None = None,
+    progress: bool = True,
+    tensorboard: bool = True,
+    on_step=None,
+    stage1: str | Path | None = None,
+    cache_dir: str | Path | None = None,
+) -> dict[str, Any]:
     """Train ``cfg.method`` and write RUN (layout above); returns summary.json's content.
 
     ``stop_at`` (``--max-steps``) ends the run after that many steps of the schedule, which is not
@@ -246,8 +272,17 @@ def check_stage1_source(src: Path, poses_dir: Path, cfg: TrainConfig) -> None:
         raise InputError(f"--stage1: that run trained on another poses folder ({summ['poses_dir']})", src)
 
 
-def _stage1(scene_dir: Path, poses_dir: Path, run: Path, cfg: TrainConfig, stop: int, source: Path | None,
-            progress: bool, tensorboard: bool, on_step=None) -> tuple[dict[str, Any], dict[str, Any]]:
+def _stage1(
+    scene_dir: Path,
+    poses_dir: Path,
+    run: Path,
+    cfg: TrainConfig,
+    stop: int,
+    source: Path | None,
+    progress: bool,
+    tensorboard: bool,
+    on_step=None,
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """G_ref for ``ours``: reused from ``source`` (copied to RUN/stage1.ckpt), or trained in RUN/stage1/ (a
     deblurgs run folder, resumed where it stopped; copied to RUN/stage1.ckpt once it is complete)."""
     from asyncevgs.train.config import stage1_config
@@ -264,21 +299,44 @@ def _stage1(scene_dir: Path, poses_dir: Path, run: Path, cfg: TrainConfig, stop:
         done = dst.is_file() and (sub / "summary.json").is_file() and read_json(sub / "summary.json").get("complete")
         if not done:
             started = (sub / "checkpoint.pt").is_file()
-            s = train_run(scene_dir, poses_dir, sub, stage1_config(cfg), resume=started, overwrite=not started,
-                          stop_at=stop, progress=progress, tensorboard=tensorboard, on_step=on_step)
+            s = train_run(
+                scene_dir,
+                poses_dir,
+                sub,
+                stage1_config(cfg),
+                resume=started,
+                overwrite=not started,
+                stop_at=stop,
+                progress=progress,
+                tensorboard=tensorboard,
+                on_step=on_step,
+            )
             if s["complete"]:
                 ckpt.save(dst, ckpt.load(sub / "stage1.ckpt"))
         s = read_json(sub / "summary.json")
-        info = {"stage1_source": "RUN/stage1", "stage1_complete": bool(s["complete"]), "stage1_steps": s["steps"],
-                "stage1_seconds": s["train_seconds"]}
+        info = {
+            "stage1_source": "RUN/stage1",
+            "stage1_complete": bool(s["complete"]),
+            "stage1_steps": s["steps"],
+            "stage1_seconds": s["train_seconds"],
+        }
         path = dst if s["complete"] else sub / "stage1.ckpt"  # a cut Stage 1 (--max-steps) serves until resumed
     p = ckpt.load(path)
     info.setdefault("stage1_steps", int(p.get("step", 0)))
     return {"params": {k: v.detach() for k, v in p["params"].items()}, "sh_degree": int(p["sh_degree"])}, info
 
 
-def _loop(run: Path, trainer, cfg: TrainConfig, stop: int, resuming: bool, prior_seconds: float, progress: bool,
-          tensorboard: bool, on_step) -> float:
+def _loop(
+    run: Path,
+    trainer,
+    cfg: TrainConfig,
+    stop: int,
+    resuming: bool,
+    prior_seconds: float,
+    progress: bool,
+    tensorboard: bool,
+    on_step,
+) -> float:
     """Steps until ``stop``: log, checkpoint, signals; returns the run's training seconds."""
     from tqdm import tqdm
 
@@ -290,8 +348,10 @@ def _loop(run: Path, trainer, cfg: TrainConfig, stop: int, resuming: bool, prior
         writer = SummaryWriter(str(run / "tb"), purge_step=trainer.step if resuming else None)
 
     def save_checkpoint(seconds: float) -> None:
-        ckpt.save(run / "checkpoint.pt", {"trainer": trainer.state_dict(), "rng": ckpt.rng_state(),
-                                         "train_seconds": seconds, "config": cfg.to_json()})
+        ckpt.save(
+            run / "checkpoint.pt",
+            {"trainer": trainer.state_dict(), "rng": ckpt.rng_state(), "train_seconds": seconds, "config": cfg.to_json()},
+        )
 
     flag: dict[str, int] = {}
     handlers = {}
@@ -312,9 +372,14 @@ def _loop(run: Path, trainer, cfg: TrainConfig, stop: int, resuming: bool, prior
                 out = trainer.train_step()
                 step = trainer.step  # steps done
                 if step % cfg.log_every == 0 or step == stop:
-                    rec = {"step": step, **out, "num_gaussians": trainer.num_gaussians, "skipped_total": trainer.skipped,
-                           "lr_means": trainer.optimizers["means"].param_groups[0]["lr"],
-                           "seconds": round(prior_seconds + time.perf_counter() - t_start, 3)}
+                    rec = {
+                        "step": step,
+                        **out,
+                        "num_gaussians": trainer.num_gaussians,
+                        "skipped_total": trainer.skipped,
+                        "lr_means": trainer.optimizers["means"].param_groups[0]["lr"],
+                        "seconds": round(prior_seconds + time.perf_counter() - t_start, 3),
+                    }
                     log.write(json.dumps(rec) + "\n")
                     log.flush()
                     if writer is not None:
@@ -328,8 +393,10 @@ def _loop(run: Path, trainer, cfg: TrainConfig, stop: int, resuming: bool, prior
                 if step % cfg.checkpoint_every == 0 or "signal" in flag:
                     save_checkpoint(prior_seconds + time.perf_counter() - t_start)
                 if "signal" in flag:
-                    raise Interrupted(f"stopped by signal {flag['signal']} at step {step}; checkpoint written to "
-                                      f"{run / 'checkpoint.pt'} (continue with --resume)")
+                    raise Interrupted(
+                        f"stopped by signal {flag['signal']} at step {step}; checkpoint written to "
+                        f"{run / 'checkpoint.pt'} (continue with --resume)"
+                    )
     finally:
         bar.close()
         if writer is not None:
@@ -353,8 +420,9 @@ def trained_cameras(trainer, frames: list[dict]) -> list[dict]:
     return [{**f, "camera_from_world": m.tolist(), "refined": True} for f, m in zip(frames, mats)]
 
 
-def finish_run(run: Path, trainer, frames: list[dict], seconds: float, stop: int,
-               extra: dict[str, Any] | None = None) -> dict[str, Any]:
+def finish_run(
+    run: Path, trainer, frames: list[dict], seconds: float, stop: int, extra: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """Write splats, PLY, cameras, training renders and summary.json."""
     cfg = trainer.cfg
     payload = splats_payload(trainer)
@@ -372,21 +440,37 @@ def finish_run(run: Path, trainer, frames: list[dict], seconds: float, stop: int
     t = trainer.timing
     n = max(t["steps"], 1)
     summary = {
-        "method": cfg.method, "preset": cfg.preset, "steps": trainer.step, "max_steps": cfg.max_steps,
-        "complete": trainer.step >= cfg.max_steps, "stopped_at": stop, "skipped_steps": trainer.skipped,
-        "train_seconds": round(seconds, 2), "num_gaussians": trainer.num_gaussians,
-        "resolution": [v.width, v.height], "downscale": v.factor, "views": len(v),
-        "ms_per_step": round(1e3 * t["total"] / n, 2), "render_forward_ms_per_step": round(1e3 * t["render"] / n, 2),
-        "backward_ms_per_step": round(1e3 * t["backward"] / n, 2), "scene_scale": trainer.scale,
+        "method": cfg.method,
+        "preset": cfg.preset,
+        "steps": trainer.step,
+        "max_steps": cfg.max_steps,
+        "complete": trainer.step >= cfg.max_steps,
+        "stopped_at": stop,
+        "skipped_steps": trainer.skipped,
+        "train_seconds": round(seconds, 2),
+        "num_gaussians": trainer.num_gaussians,
+        "resolution": [v.width, v.height],
+        "downscale": v.factor,
+        "views": len(v),
+        "ms_per_step": round(1e3 * t["total"] / n, 2),
+        "render_forward_ms_per_step": round(1e3 * t["render"] / n, 2),
+        "backward_ms_per_step": round(1e3 * t["backward"] / n, 2),
+        "scene_scale": trainer.scale,
     }
     if hasattr(trainer, "events"):
-        summary.update(event_views=len(trainer.events), event_resolution=[trainer.events.width, trainer.events.height],
-                       loss_weights=trainer.weights, contrast=float(trainer.contrast.detach()),
-                       pose_opt=trainer.pose_opt is not None)
+        summary.update(
+            event_views=len(trainer.events),
+            event_resolution=[trainer.events.width, trainer.events.height],
+            loss_weights=trainer.weights,
+            contrast=float(trainer.contrast.detach()),
+            pose_opt=trainer.pose_opt is not None,
+        )
         if trainer.pose_opt is not None:
             d = trainer.pose_opt.embeds.weight.detach()
-            summary["pose_delta_max"] = {"translation": float(d[:, :3].norm(dim=1).max()),
-                                         "rotation6d": float(d[:, 3:].norm(dim=1).max())}
+            summary["pose_delta_max"] = {
+                "translation": float(d[:, :3].norm(dim=1).max()),
+                "rotation6d": float(d[:, 3:].norm(dim=1).max()),
+            }
     summary.update(extra or {})
     if "stage1_complete" in summary:  # ours: complete when both stages are
         summary["stage2_complete"] = summary["complete"]

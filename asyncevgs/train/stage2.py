@@ -68,8 +68,16 @@ def pair_order(seed: int, step: int, j: int, per_step: int, n_pairs: int) -> int
 class EventTrainer(Trainer):
     """:class:`Trainer` + event views, Stage 2's losses and per-view pose deltas."""
 
-    def __init__(self, cfg: TrainConfig, views: Views, xyz: np.ndarray, rgb: np.ndarray, events: EventViews,
-                 g_ref: dict[str, Any] | None = None, contrast: float | None = None):
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        views: Views,
+        xyz: np.ndarray,
+        rgb: np.ndarray,
+        events: EventViews,
+        g_ref: dict[str, Any] | None = None,
+        contrast: float | None = None,
+    ):
         super().__init__(cfg, views, xyz, rgb)
         s2 = cfg.stage2
         self.events = events
@@ -80,8 +88,10 @@ class EventTrainer(Trainer):
         if self.weights["reg_e"] > 0 and g_ref is None:
             raise ValueError("L_reg-e has a weight but no Stage 1 model (G_ref) was given")
         if g_ref is not None:  # frozen, on the training device
-            g_ref = {"params": {k: v.detach().to(self.device) for k, v in g_ref["params"].items()},
-                     "sh_degree": int(g_ref["sh_degree"])}
+            g_ref = {
+                "params": {k: v.detach().to(self.device) for k, v in g_ref["params"].items()},
+                "sh_degree": int(g_ref["sh_degree"]),
+            }
         self.g_ref = g_ref
         # event view -> (step drawn, viewmat drawn at, G_ref render or None until redrawn after a resume)
         self._ref_cache: dict[int, tuple[int, Tensor, Tensor | None]] = {}
@@ -112,7 +122,7 @@ class EventTrainer(Trainer):
         if self.pose_opt is None:
             return rgb, ev
         allv = self.pose_opt.refined(torch.cat([rgb, ev]))
-        return allv[: len(rgb)], allv[len(rgb):]
+        return allv[: len(rgb)], allv[len(rgb) :]
 
     @property
     def contrast(self) -> Tensor:
@@ -138,8 +148,14 @@ class EventTrainer(Trainer):
         ev = self.events
         with torch.no_grad():
             deg = int(self.g_ref["sh_degree"])
-            img, _ = G.render_gaussians(G.activated(self.g_ref["params"], deg), viewmat.to(self.device),
-                                        ev.Ks[k].to(self.device), ev.width, ev.height, deg)
+            img, _ = G.render_gaussians(
+                G.activated(self.g_ref["params"], deg),
+                viewmat.to(self.device),
+                ev.Ks[k].to(self.device),
+                ev.width,
+                ev.height,
+                deg,
+            )
         return img
 
     def losses(self, idx: int, sh_degree: int) -> tuple[Tensor, dict[str, Tensor], list[dict[str, Any]]]:
@@ -182,8 +198,13 @@ class EventTrainer(Trainer):
         def l_struct() -> Tensor:
             imgs, _, ids = event_renders()
             assert ev.weights is not None and ev.structures is not None
-            return structure_loss(to_gray(imgs), ev.images[ids].to(self.device), ev.weights[ids].to(self.device),
-                                  self.struct_cfg, ev.structures[ids].to(self.device))
+            return structure_loss(
+                to_gray(imgs),
+                ev.images[ids].to(self.device),
+                ev.weights[ids].to(self.device),
+                self.struct_cfg,
+                ev.structures[ids].to(self.device),
+            )
 
         def l_reg_e() -> Tensor:
             imgs, vms, ids = event_renders()
@@ -193,7 +214,9 @@ class EventTrainer(Trainer):
         terms = {
             "blur": lambda: blur_loss(renders, target, cfg.ssim_lambda),
             "reg_r": lambda: reg_rgb_loss(own(), torch.stack(renders), target, cfg.stage2.reg_blur_sigma),
-            "evs": l_evs, "struct": l_struct, "reg_e": l_reg_e,
+            "evs": l_evs,
+            "struct": l_struct,
+            "reg_e": l_reg_e,
         }
         total, values = weighted_total(terms, w)
         if self.c_opt is not None:
@@ -236,5 +259,6 @@ class EventTrainer(Trainer):
             self.log_c.copy_(sd["log_c"].to(self.device))
         if self.c_opt is not None:
             self.c_opt.load_state_dict(sd["c_opt"])
-        self._ref_cache = {int(k): (int(v["step"]), v["viewmat"].to(self.device), None)
-                           for k, v in sd.get("ref_cache", {}).items()}
+        self._ref_cache = {
+            int(k): (int(v["step"]), v["viewmat"].to(self.device), None) for k, v in sd.get("ref_cache", {}).items()
+        }

@@ -59,8 +59,13 @@ class Trainer:
         self.optimizers = G.make_optimizers(self.params, cfg, self.scale)
         s = cfg.strategy
         self.strategy = DefaultStrategyFixed(
-            refine_start_iter=s.refine_start_iter, refine_stop_iter=s.refine_stop_iter, refine_every=s.refine_every,
-            reset_every=s.reset_every, grow_grad2d=s.grow_grad2d, prune_opa=s.prune_opa, cap_max=s.cap_max,
+            refine_start_iter=s.refine_start_iter,
+            refine_stop_iter=s.refine_stop_iter,
+            refine_every=s.refine_every,
+            reset_every=s.reset_every,
+            grow_grad2d=s.grow_grad2d,
+            prune_opa=s.prune_opa,
+            cap_max=s.cap_max,
         )
         self.strategy.check_sanity(self.params, self.optimizers)
         self.strategy_state = self.strategy.initialize_state(scene_scale=self.scale)
@@ -75,8 +80,15 @@ class Trainer:
         self.timing = {"render": 0.0, "backward": 0.0, "total": 0.0, "steps": 0}
 
     # ---- rendering ---------------------------------------------------------------------------
-    def render(self, viewmat: Tensor, K: Tensor, width: int, height: int, sh_degree: int | None = None,
-               gaussians: dict[str, Tensor] | None = None) -> tuple[Tensor, dict[str, Any]]:
+    def render(
+        self,
+        viewmat: Tensor,
+        K: Tensor,
+        width: int,
+        height: int,
+        sh_degree: int | None = None,
+        gaussians: dict[str, Tensor] | None = None,
+    ) -> tuple[Tensor, dict[str, Any]]:
         """Render [1,H,W,3] (unclamped) at camera_from_world ``viewmat`` [4,4] (sharp, no deblur MLP)."""
         deg = self.cfg.sh_degree if sh_degree is None else sh_degree
         g = gaussians if gaussians is not None else G.activated(self.params, deg)
@@ -96,8 +108,9 @@ class Trainer:
         v = self.views
         centre_cam = v.camera_centres()[idx].to(self.device)
         act = G.activated(self.params, sh_degree)
-        subs = sub_frame_gaussians(self.mlp, self.params["means"], self.params["scales"], self.params["quats"],
-                                   centre_cam, self.centre, self.scale)
+        subs = sub_frame_gaussians(
+            self.mlp, self.params["means"], self.params["scales"], self.params["quats"], centre_cam, self.centre, self.scale
+        )
         renders, infos = [], []
         for means, scales, quats in subs:
             g = {**act, "means": means, "scales": scales, "quats": quats}
@@ -155,8 +168,9 @@ class Trainer:
         if ok:
             for opt in [*self.optimizers.values(), *self.extra_optimizers()]:
                 opt.step()
-            self.strategy.step_post_backward(self.params, self.optimizers, self.strategy_state, step,
-                                             self.strategy_info(infos), packed=False)
+            self.strategy.step_post_backward(
+                self.params, self.optimizers, self.strategy_state, step, self.strategy_info(infos), packed=False
+            )
         else:
             self.skipped += 1
         for opt in [*self.optimizers.values(), *self.extra_optimizers()]:
@@ -176,7 +190,8 @@ class Trainer:
     # ---- state -------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         return {
-            "step": self.step, "skipped": self.skipped,
+            "step": self.step,
+            "skipped": self.skipped,
             "params": {k: v.detach().cpu().clone() for k, v in self.params.items()},
             "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
             "strategy": {k: (v.cpu().clone() if torch.is_tensor(v) else v) for k, v in self.strategy_state.items()},
@@ -186,8 +201,7 @@ class Trainer:
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
         self.step, self.skipped = int(sd["step"]), int(sd["skipped"])
-        self.params = torch.nn.ParameterDict(
-            {k: torch.nn.Parameter(v.to(self.device)) for k, v in sd["params"].items()})
+        self.params = torch.nn.ParameterDict({k: torch.nn.Parameter(v.to(self.device)) for k, v in sd["params"].items()})
         self.optimizers = G.make_optimizers(self.params, self.cfg, self.scale)
         for k, o in self.optimizers.items():
             o.load_state_dict(sd["optimizers"][k])

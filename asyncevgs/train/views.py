@@ -84,5 +84,6 @@ def load_views(frames: list[dict], paths: list[Path], max_width: int) -> Views:
     imgs = np.stack([load_image(p, factor, (w, h)) for p in paths])
     Ks = np.stack([scale_K(f["K"], factor) for f in frames])
     vm = np.stack([np.asarray(f["camera_from_world"], np.float64) for f in frames])
-    return Views([f["name"] for f in frames], torch.from_numpy(imgs), torch.from_numpy(vm).float(),
-                 torch.from_numpy(Ks).float(), factor)
+    return Views(
+        [f["name"] for f in frames], torch.from_numpy(imgs), torch.from_numpy(vm).float(), torch.from_numpy(Ks).float(), factor
+    )

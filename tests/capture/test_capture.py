@@ -190,9 +190,7 @@ def test_refusals_rotation_timestamps_sensor_size(sim: tuple[Path, Path], tmp_pa
 def test_frame_times_and_selection_rules() -> None:
     tb, p = Fraction(1, 90000), Path("v.mov")
     assert list(frame_times([0, 3003, 6006], tb, [], None, p)) == pytest.approx([0, 3003 / 90000, 6006 / 90000])
-    assert list(frame_times([None] * 3, tb, [Fraction(30), Fraction(30)], None, p)) == pytest.approx(
-        [0, 1 / 30, 2 / 30]
-    )
+    assert list(frame_times([None] * 3, tb, [Fraction(30), Fraction(30)], None, p)) == pytest.approx([0, 1 / 30, 2 / 30])
     with pytest.raises(InputError, match="variable frame rate"):
         list(frame_times([None] * 3, tb, [Fraction(24), Fraction(30)], None, p))
     with pytest.raises(InputError, match="frame 1 has no presentation timestamp"):

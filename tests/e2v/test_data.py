@@ -58,7 +58,9 @@ def test_preroll_takes_windows_at_the_end_and_feeds_the_filters() -> None:
 
 
 def test_preroll_at_a_random_start() -> None:
-    base = SequenceConfig(width=24, height=24, num_windows=3, noise="clean", hpf_inputs=(1.0,), events_per_pixel=(0.2, 0.2), preroll_fraction=1.0)
+    base = SequenceConfig(
+        width=24, height=24, num_windows=3, noise="clean", hpf_inputs=(1.0,), events_per_pixel=(0.2, 0.2), preroll_fraction=1.0
+    )
     ends = [make_sequence(s, base) for s in range(4)]
     rand = [make_sequence(s, SequenceConfig(**{**base.__dict__, "preroll_start": "random"})) for s in range(4)]
     for e, r in zip(ends, rand):
@@ -76,11 +78,14 @@ def test_dataset_same_for_any_worker_count() -> None:
 
 
 def test_hand_shake_raises_the_event_rate() -> None:
-    base = SequenceConfig(width=32, height=32, num_windows=4, noise="clean", events_per_pixel=(5.0, 5.0))  # asks for more events than exist
+    base = SequenceConfig(
+        width=32, height=32, num_windows=4, noise="clean", events_per_pixel=(5.0, 5.0)
+    )  # asks for more events than exist
     plain = make_sequence(3, base)
     again = make_sequence(3, SequenceConfig(**{**base.__dict__, "shake_px": (0.0, 0.0)}))
     assert np.array_equal(plain.voxels, again.voxels)  # no shake: the data stay as they were
     shaken = make_sequence(3, SequenceConfig(**{**base.__dict__, "shake_px": (8.0, 12.0)}))
+
     def rate(q) -> float:  # events per second up to the last window (the simulation stops once it has enough)
         return len(q.events) / q.t_end_us[-1]
 

@@ -68,8 +68,13 @@ def test_windows_are_the_gt_intervals_and_the_filters_carry_history(scene):
 
 def test_dataset_cache_is_reused(tmp_path, monkeypatch):
     x1, g1 = make_scene_dataset([0, 1], TINY, 5, (1.0, 10.0), progress=False, cache_dir=tmp_path)
-    assert x1.shape == (4, 4, 7, 16, 24) and sorted(p.name for p in tmp_path.iterdir()) == [data3d.scene_key(0, TINY), data3d.scene_key(1, TINY)]
-    assert data3d.scene_key(0, TINY).startswith("clutter_0_clean_") and data3d.scene_key(1, TINY).startswith("clutter_1_realistic_")
+    assert x1.shape == (4, 4, 7, 16, 24) and sorted(p.name for p in tmp_path.iterdir()) == [
+        data3d.scene_key(0, TINY),
+        data3d.scene_key(1, TINY),
+    ]
+    assert data3d.scene_key(0, TINY).startswith("clutter_0_clean_") and data3d.scene_key(1, TINY).startswith(
+        "clutter_1_realistic_"
+    )
     # another simulation setting gets other folders; another sequence length shares them
     assert data3d.scene_key(0, TINY) != data3d.scene_key(0, replace(TINY, gt_hz=100.0))
     assert data3d.scene_key(0, TINY) == data3d.scene_key(0, replace(TINY, seq_windows=2))

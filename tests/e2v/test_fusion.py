@@ -29,7 +29,9 @@ def test_the_brightness_fit_ignores_the_filters_scale() -> None:
     np.testing.assert_allclose(fit_to(3.0 * src - 2.0, ref), base, atol=1e-9)
     np.testing.assert_allclose(fit_to(-0.5 * src + 1.0, ref), base, atol=1e-9)  # a sign flip is fitted away too
     np.testing.assert_allclose(base.mean(axis=(1, 2)), ref.mean(axis=(1, 2)), atol=1e-9)
-    np.testing.assert_allclose(fit_to(np.ones_like(src), ref), np.broadcast_to(ref.mean(axis=(1, 2), keepdims=True), ref.shape), atol=1e-9)
+    np.testing.assert_allclose(
+        fit_to(np.ones_like(src), ref), np.broadcast_to(ref.mean(axis=(1, 2), keepdims=True), ref.shape), atol=1e-9
+    )
 
 
 def test_correlation_matches_numpy_and_is_zero_for_a_constant_frame() -> None:
@@ -78,7 +80,9 @@ def _filter_frames(meta: dict, cutoff_hz: float, contrast: float) -> dict[int, n
         t_first = int(next(c for c in rd.chunks() if len(c)).t[0])
         f = HighPassFilter(W, H, cutoff_hz, contrast, t_init=t_first)
         out = {}
-        for k, (win, _, t1) in enumerate(iter_windows(rd.chunks(), WindowSpec("count", meta["windows"]["events_per_window"]), W, H, t_start=t_first)):
+        for k, (win, _, t1) in enumerate(
+            iter_windows(rd.chunks(), WindowSpec("count", meta["windows"]["events_per_window"]), W, H, t_start=t_first)
+        ):
             f.update(win)
             if k in keep:
                 out[k] = f.display(t1)
@@ -95,7 +99,21 @@ def test_e2v_run_blends_the_filter_into_the_clean_network_only(tmp_path) -> None
     from asyncevgs.scene import load_scene
 
     root = tmp_path / "room"
-    args = ["simulate", "--preset", "room", "--width", "48", "--height", "27", "--duration", "0.3", "--seed", "7101", "--noise", "clean"]
+    args = [
+        "simulate",
+        "--preset",
+        "room",
+        "--width",
+        "48",
+        "--height",
+        "27",
+        "--duration",
+        "0.3",
+        "--seed",
+        "7101",
+        "--noise",
+        "clean",
+    ]
     assert main([*args, "--out", str(root), "--quiet"]) == 0
     base = ["e2v", "run", str(root), "--no-preprocess"]
     runs = {"fused": ["--network", "clean", "--no-clean-flips"], "plain": ["--network", "clean", "--no-clean-flips", "--clean-fusion", "0"],
@@ -107,7 +125,11 @@ def test_e2v_run_blends_the_filter_into_the_clean_network_only(tmp_path) -> None
     threshold = load_scene(root).contrast_threshold
     assert threshold is not None
     defaults = FusionConfig()  # the CLI's --clean-fusion default must match the library's
-    assert meta["fused"]["fusion"] == {"weight": defaults.weight, "cutoff_hz": defaults.cutoff_hz, "contrast": pytest.approx(threshold)}
+    assert meta["fused"]["fusion"] == {
+        "weight": defaults.weight,
+        "cutoff_hz": defaults.cutoff_hz,
+        "contrast": pytest.approx(threshold),
+    }
     assert defaults.weight == 0.3 and defaults.cutoff_hz == 0.5
     assert meta["plain"]["fusion"] is None and meta["general"]["fusion"] is None
 
@@ -117,7 +139,9 @@ def test_e2v_run_blends_the_filter_into_the_clean_network_only(tmp_path) -> None
     fused, plain = png("fused"), png("plain")
     assert fused.shape == plain.shape and np.abs(fused - plain).mean() > 0.2
     filt = _filter_frames(meta["fused"], defaults.cutoff_hz, threshold)
-    want = np.stack([np.clip(fuse(p / 255.0, filt[e["window"]], defaults.weight), 0, 1) * 255 for p, e in zip(plain, meta["fused"]["frames"])])
+    want = np.stack(
+        [np.clip(fuse(p / 255.0, filt[e["window"]], defaults.weight), 0, 1) * 255 for p, e in zip(plain, meta["fused"]["frames"])]
+    )
     assert np.abs(fused - want).max() <= 1.5 and np.abs(fused - want).mean() < 0.5  # a 1 Hz filter or weight 0.2: max >= 12
     assert main([*base, "--out", str(tmp_path / "bad"), "--clean-fusion", "2"]) == 1
     assert not (tmp_path / "bad").exists()

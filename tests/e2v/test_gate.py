@@ -35,7 +35,12 @@ def grating_events(duration_s: float = 1.2, noise_hz: float = 0.0, seed: int = 0
     ev = [np.repeat(x, n), np.repeat(y, n), t, np.repeat(np.sign(steps[k, y, x]), n)]
     if noise_hz > 0:
         m = rng.poisson(noise_hz * duration_s * W * H)
-        ev = [np.concatenate([a, b]) for a, b in zip(ev, (rng.integers(0, W, m), rng.integers(0, H, m), rng.integers(0, ts[-1], m), rng.choice([-1, 1], m)))]
+        ev = [
+            np.concatenate([a, b])
+            for a, b in zip(
+                ev, (rng.integers(0, W, m), rng.integers(0, H, m), rng.integers(0, ts[-1], m), rng.choice([-1, 1], m))
+            )
+        ]
     order = np.argsort(ev[2], kind="stable")
     return Events(*(a[order] for a in ev))
 
@@ -93,5 +98,10 @@ def test_run_e2v_records_the_gate(tmp_path: Path) -> None:
     assert run_e2v(noisy, tmp_path / "n", E2VRunConfig(num_frames=4, progress=False, threads=1))["network"] == "general"
     forced = run_e2v(path, tmp_path / "forced", E2VRunConfig(network="general", num_frames=4, progress=False, threads=1))
     meta = json.loads((tmp_path / "forced" / "frames.json").read_text())
-    assert forced["network"] == "general" and meta["noise_gate"] is None and meta["weights"] == "firenet_asyncevgs.pt" and meta["ensemble"] is None
+    assert (
+        forced["network"] == "general"
+        and meta["noise_gate"] is None
+        and meta["weights"] == "firenet_asyncevgs.pt"
+        and meta["ensemble"] is None
+    )
     assert run_e2v(path, tmp_path / "h", E2VRunConfig(method="hpf", num_frames=4, progress=False))["network"] is None

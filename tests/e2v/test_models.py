@@ -103,7 +103,14 @@ def test_load_firenet_bare_and_wrapped(tmp_path: Path) -> None:
     sd = _fake_sd(official_firenet(), 1)
     torch.save(sd, tmp_path / "bare.pth")
     m1 = load_checkpoint(tmp_path / "bare.pth")
-    torch.save({"arch": "FireNet", "config": {"arch": {"type": "FireNet", "args": {"unet_kwargs": {"num_bins": 5}}}}, "state_dict": {"module." + k: v for k, v in sd.items()}}, tmp_path / "ecm.pth")
+    torch.save(
+        {
+            "arch": "FireNet",
+            "config": {"arch": {"type": "FireNet", "args": {"unet_kwargs": {"num_bins": 5}}}},
+            "state_dict": {"module." + k: v for k, v in sd.items()},
+        },
+        tmp_path / "ecm.pth",
+    )
     m2 = load_checkpoint(tmp_path / "ecm.pth")
     x = torch.randn(2, 5, 20, 24)
     assert torch.equal(m1(x)[0], m2(x)[0])
@@ -213,7 +220,9 @@ def test_firenet_hpf_skip_starts_as_the_slow_filter(tmp_path: Path) -> None:
     save_checkpoint(tmp_path / "s.pt", m)
     m2 = load_checkpoint(tmp_path / "s.pt")
     assert m2.cfg.hpf_skip and torch.equal(m2(x)[0], m.eval()(x)[0])
-    assert not any(k.startswith(("gate", "skip")) for k in FireNet(FireNetConfig(hpf_inputs=(1.0,))).state_dict())  # released layout untouched
+    assert not any(
+        k.startswith(("gate", "skip")) for k in FireNet(FireNetConfig(hpf_inputs=(1.0,))).state_dict()
+    )  # released layout untouched
 
 
 def test_firenet_hpf_skip_needs_hpf_inputs() -> None:

@@ -73,7 +73,9 @@ def test_run_scene_folder(stream: tuple[Path, int], tmp_path: Path) -> None:
     for i in range(4):
         write_image(scene / "rgb" / f"{i:03d}.png", np.zeros((8, 8, 3), np.uint8))
     (scene / "events.h5").write_bytes(path.read_bytes())
-    write_json(scene / "scene.json", {"format_version": 1, "event_camera": {"width": 40, "height": 30, "contrast_threshold": 0.25}})
+    write_json(
+        scene / "scene.json", {"format_version": 1, "event_camera": {"width": 40, "height": 30, "contrast_threshold": 0.25}}
+    )
     out = tmp_path / "frames"
     assert main(["e2v", "run", str(scene), "--out", str(out), "--method", "hpf"]) == 0
     meta = json.loads((out / "frames.json").read_text())
@@ -110,5 +112,24 @@ def test_run_with_e2vid_checkpoint(stream: tuple[Path, int], tmp_path: Path) -> 
     save_checkpoint(ck, E2VIDRecurrent(E2VIDConfig(base_num_channels=8)).eval())
     path, _ = stream
     out = tmp_path / "o"
-    assert main(["e2v", "run", str(path), "--out", str(out), "--method", "checkpoint", "--checkpoint", str(ck), "--num-frames", "3", "--threads", "1"]) == 0
+    assert (
+        main(
+            [
+                "e2v",
+                "run",
+                str(path),
+                "--out",
+                str(out),
+                "--method",
+                "checkpoint",
+                "--checkpoint",
+                str(ck),
+                "--num-frames",
+                "3",
+                "--threads",
+                "1",
+            ]
+        )
+        == 0
+    )
     assert len(_frames(out)) == 3

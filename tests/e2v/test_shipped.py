@@ -37,7 +37,21 @@ def test_shipped_clean_network_is_picked_for_and_sharper_on_a_clean_3d_scene(tmp
 
     assert SHIPPED_CLEAN_WEIGHTS.stat().st_size < 3_000_000
     root = tmp_path / "room"
-    args = ["simulate", "--preset", "room", "--width", "64", "--height", "36", "--duration", "0.6", "--seed", "7100", "--noise", "clean"]
+    args = [
+        "simulate",
+        "--preset",
+        "room",
+        "--width",
+        "64",
+        "--height",
+        "36",
+        "--duration",
+        "0.6",
+        "--seed",
+        "7100",
+        "--noise",
+        "clean",
+    ]
     assert main([*args, "--out", str(root), "--quiet"]) == 0
     s = load_scene_stream(root)
     assert gate_events(s.events, s.width, s.height).choice == "clean"

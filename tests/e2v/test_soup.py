@@ -30,7 +30,10 @@ def test_soup_is_the_mean_of_members_from_one_start(tmp_path: Path) -> None:
     for i, m in enumerate(log["members"]):
         member_log = json.loads((tmp_path / "a" / f"member{i}" / "train_log.json").read_text())
         assert member_log["init"]["sha256"] == init_sha  # every member starts from the one init stage
-    assert log["members"][0]["stop_after"] == 1 and json.loads((tmp_path / "a" / "member0" / "train_log.json").read_text())["steps_run"] == 1
+    assert (
+        log["members"][0]["stop_after"] == 1
+        and json.loads((tmp_path / "a" / "member0" / "train_log.json").read_text())["steps_run"] == 1
+    )
     mean = average_checkpoints([tmp_path / "a" / f"member{i}" / "model.pt" for i in range(2)]).state_dict()
     assert _equal(_state(tmp_path / "a" / "model.pt"), mean)
     m0, m1 = (_state(tmp_path / "a" / f"member{i}" / "model.pt") for i in range(2))
@@ -43,7 +46,9 @@ def test_soup_is_the_mean_of_members_from_one_start(tmp_path: Path) -> None:
 
 def test_soup_from_an_init_checkpoint_equals_the_whole_recipe(tmp_path: Path) -> None:
     train_soup(SOUPS["smoke-soup"], tmp_path / "whole", progress=False)
-    log = train_soup(SOUPS["smoke-soup"], tmp_path / "part", progress=False, init_checkpoint=tmp_path / "whole" / "init" / "model.pt")
+    log = train_soup(
+        SOUPS["smoke-soup"], tmp_path / "part", progress=False, init_checkpoint=tmp_path / "whole" / "init" / "model.pt"
+    )
     assert not log["init"]["trained_here"] and not (tmp_path / "part" / "init").exists()
     assert _equal(_state(tmp_path / "whole" / "model.pt"), _state(tmp_path / "part" / "model.pt"))
 
@@ -52,17 +57,29 @@ def test_soup_takes_its_start_from_the_stage_checkpoints(tmp_path: Path) -> None
     from asyncevgs.e2v.training.train import soup_stages
 
     whole = train_soup(SOUPS["smoke-soup"], tmp_path / "whole", progress=False)
-    log = train_soup(SOUPS["smoke-soup"], tmp_path / "part", progress=False, stage_checkpoints={"smoke-hpf": tmp_path / "whole" / "init" / "model.pt"})
+    log = train_soup(
+        SOUPS["smoke-soup"],
+        tmp_path / "part",
+        progress=False,
+        stage_checkpoints={"smoke-hpf": tmp_path / "whole" / "init" / "model.pt"},
+    )
     assert not (tmp_path / "part" / "init").exists() and log["init"]["sha256"] == whole["init"]["sha256"]
     assert _equal(_state(tmp_path / "whole" / "model.pt"), _state(tmp_path / "part" / "model.pt"))
-    assert soup_stages(SOUPS["firenet-3d-clean-cpu"]) == ["firenet-3d-clean-b-cpu", "firenet-3d-clean-a-cpu", "firenet-3d-cpu", "firenet-hpf-cpu"]
+    assert soup_stages(SOUPS["firenet-3d-clean-cpu"]) == [
+        "firenet-3d-clean-b-cpu",
+        "firenet-3d-clean-a-cpu",
+        "firenet-3d-cpu",
+        "firenet-hpf-cpu",
+    ]
 
 
 def test_bad_recipes_are_refused(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="unknown preset"):
         train_soup(SoupRecipe(init="smoke-hpf", members=(("no-such", None), ("smoke-hpf", None))), tmp_path / "x", progress=False)
     with pytest.raises(InputError, match="another architecture"):
-        train_soup(SoupRecipe(init="smoke-hpf", members=(("smoke-skip", None), ("smoke-hpf", None))), tmp_path / "z", progress=False)
+        train_soup(
+            SoupRecipe(init="smoke-hpf", members=(("smoke-skip", None), ("smoke-hpf", None))), tmp_path / "z", progress=False
+        )
     with pytest.raises(InputError, match="not from the soup's start"):
         train_soup(SoupRecipe(init="smoke", members=(("smoke-skip", None), ("smoke", None))), tmp_path / "z", progress=False)
     with pytest.raises(InputError, match="at least two"):

@@ -35,7 +35,9 @@ def test_a_missing_training_device_is_a_clear_error_before_any_work(tmp_path: Pa
         train(dataclasses.replace(PRESETS["smoke"], device="tpu"), tmp_path / "x", progress=False)  # type: ignore[arg-type]
     if not torch.cuda.is_available():
         with pytest.raises(InputError, match="no CUDA GPU"):
-            train(dataclasses.replace(PRESETS["smoke-skip"], device="cuda"), tmp_path / "y", progress=False)  # a chain: refused before its first stage
+            train(
+                dataclasses.replace(PRESETS["smoke-skip"], device="cuda"), tmp_path / "y", progress=False
+            )  # a chain: refused before its first stage
         from asyncevgs.cli import main
 
         for preset in ("smoke", "smoke-soup"):  # the CLI passes --device to presets and to every run of a soup
@@ -133,7 +135,11 @@ def test_stage_chains_and_their_parsing(tmp_path: Path) -> None:
     f = tmp_path / "w.pt"
     f.write_bytes(b"x")
     assert parse_stage_checkpoints([f"firenet-3d-cpu={f}"], stages("firenet-3d-clean-a-cpu")) == {"firenet-3d-cpu": f}
-    for bad, msg in ((f"firenet-3d-cpu{f}", "NAME=PATH"), (f"firenet-cpu={f}", "not a stage"), ("firenet-3d-cpu=/no/such.pt", "not found")):
+    for bad, msg in (
+        (f"firenet-3d-cpu{f}", "NAME=PATH"),
+        (f"firenet-cpu={f}", "not a stage"),
+        ("firenet-3d-cpu=/no/such.pt", "not found"),
+    ):
         with pytest.raises(InputError, match=msg):
             parse_stage_checkpoints([bad], stages("firenet-3d-clean-a-cpu"))
 
@@ -151,7 +157,9 @@ def test_init_modules_take_the_trunk_only() -> None:
     _load_init(dst, src.state_dict(), _TRUNK, "src.pt")
     own, given = dst.state_dict(), src.state_dict()
     assert all(torch.equal(own[k], given[k]) for k in given if k.split(".")[0] in _TRUNK)
-    assert not dst.pred.conv2d.weight.any() and torch.equal(dst.gate.weight, build(PRESETS["smoke-skip"]).gate.weight)  # output layers keep their start
+    assert not dst.pred.conv2d.weight.any() and torch.equal(
+        dst.gate.weight, build(PRESETS["smoke-skip"]).gate.weight
+    )  # output layers keep their start
     plain = build(PRESETS["smoke"])  # 5 input channels: the head does not fit
     with pytest.raises(InputError, match="do not fit"):
         _load_init(dst, plain.state_dict(), _TRUNK, "plain.pt")
@@ -198,7 +206,13 @@ def test_e2vid_with_hpf_inputs_trains(tmp_path: Path) -> None:
     from asyncevgs.e2v.models import E2VIDRecurrent
     from asyncevgs.e2v.training.data import SequenceConfig
 
-    cfg = dataclasses.replace(PRESETS["smoke"], arch="E2VIDRecurrent", base_channels=4, norm=None, data=SequenceConfig(width=32, height=32, num_windows=5, hpf_inputs=(1.0,)))
+    cfg = dataclasses.replace(
+        PRESETS["smoke"],
+        arch="E2VIDRecurrent",
+        base_channels=4,
+        norm=None,
+        data=SequenceConfig(width=32, height=32, num_windows=5, hpf_inputs=(1.0,)),
+    )
     log = train(cfg, tmp_path / "u", progress=False)
     m = load_checkpoint(tmp_path / "u" / "model.pt")
     assert isinstance(m, E2VIDRecurrent) and m.cfg.hpf_inputs == (1.0,) and m.cfg.base_num_channels == 4
@@ -221,7 +235,10 @@ def test_mix_scenes_add_a_second_scene_family_to_the_pool(tmp_path: Path) -> Non
     assert any(p.name.startswith("clutter-fine_0_") for p in (tmp_path / "cache").iterdir())
     sp, sm = (load_checkpoint(tmp_path / n / "model.pt").state_dict() for n in ("plain", "mixed"))
     assert not all(torch.equal(sp[k], sm[k]) for k in sp)  # the second family reached the batches
-    for bad in (dataclasses.replace(mixed_cfg, mix_train_scenes=0), dataclasses.replace(mixed_cfg, mix_scenes=SceneSetConfig(preset="clutter-fine"))):
+    for bad in (
+        dataclasses.replace(mixed_cfg, mix_train_scenes=0),
+        dataclasses.replace(mixed_cfg, mix_scenes=SceneSetConfig(preset="clutter-fine")),
+    ):
         with pytest.raises(InputError, match="mix_scenes"):
             train(bad, tmp_path / "bad", progress=False)
     assert not (tmp_path / "bad").exists()

@@ -70,5 +70,10 @@ def test_training_widens_narrower_init_weights(tmp_path: Path) -> None:
     log = train(wide, tmp_path / "wide", progress=False, init_checkpoint=tmp_path / "narrow" / "model.pt")
     assert log["init"]["widened_from"] == 4 and log["num_parameters"] > first["num_parameters"]
     assert log["val_start"]["ssim"] == pytest.approx(first["val"][-1]["ssim"], abs=1e-5)  # it starts where the narrow run ended
-    same = train(dataclasses.replace(narrow, iterations=2), tmp_path / "same", progress=False, init_checkpoint=tmp_path / "narrow" / "model.pt")
+    same = train(
+        dataclasses.replace(narrow, iterations=2),
+        tmp_path / "same",
+        progress=False,
+        init_checkpoint=tmp_path / "narrow" / "model.pt",
+    )
     assert same["init"]["widened_from"] is None

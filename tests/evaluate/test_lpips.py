@@ -126,7 +126,9 @@ def test_lpips_value_on_display_images(weights: tuple[Path, Path]) -> None:
     assert isinstance(v, float) and v > 0
     assert lp.lpips_value(model, a, a) == pytest.approx(0.0, abs=1e-7)
     # out-of-range values are clipped first; torch inputs work too
-    assert lp.lpips_value(model, torch.from_numpy(a + 0.0), np.where(b >= 1, 1.5, np.where(b <= 0, -0.3, b))) == pytest.approx(v, abs=1e-6)
+    assert lp.lpips_value(model, torch.from_numpy(a + 0.0), np.where(b >= 1, 1.5, np.where(b <= 0, -0.3, b))) == pytest.approx(
+        v, abs=1e-6
+    )
     assert lp.lpips_value(model, a[..., 0], b[..., 0]) > 0  # gray repeated to 3 channels
     with pytest.raises(ShapeError, match="31"):
         lp.lpips_value(model, a[:20], b[:20])

@@ -28,7 +28,7 @@ def _pairs():
     yield "smooth", s, np.clip(s + 0.03 * rng.standard_normal(s.shape), 0, 1)
     yield "smooth_vs_other", s, _smooth(rng, 48, 64, 3)
     g = _smooth(rng, 20, 17, 1)[..., 0]
-    yield "gray", g, np.clip(g ** 1.3 + 0.02, 0, 1)
+    yield "gray", g, np.clip(g**1.3 + 0.02, 0, 1)
 
 
 @pytest.mark.parametrize("name,a,b", list(_pairs()), ids=lambda v: v if isinstance(v, str) else "")

@@ -23,8 +23,13 @@ from asyncevgs.train.run import train_run
 @pytest.fixture(scope="module")
 def toy_run(toy_scene: Path, toy_poses: Path, tmp_path_factory) -> Path:
     run = tmp_path_factory.mktemp("eval") / "run"
-    cfg = TrainConfig(max_steps=150, sh_degree=0, checkpoint_every=10**6, num_train_renders=0,
-                      strategy=StrategyConfig(refine_start_iter=20, refine_stop_iter=120, refine_every=20, reset_every=10**6))
+    cfg = TrainConfig(
+        max_steps=150,
+        sh_degree=0,
+        checkpoint_every=10**6,
+        num_train_renders=0,
+        strategy=StrategyConfig(refine_start_iter=20, refine_stop_iter=120, refine_every=20, reset_every=10**6),
+    )
     train_run(toy_scene, toy_poses, run, cfg, progress=False, tensorboard=False)
     return run
 
@@ -32,8 +37,15 @@ def toy_run(toy_scene: Path, toy_poses: Path, tmp_path_factory) -> Path:
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     aw, ax, ay, az = a
     bw, bx, by, bz = b.T
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        -1,
+    )
 
 
 def _transformed_copy(run: Path, out: Path, S: Sim3) -> None:
@@ -58,8 +70,19 @@ def _transformed_copy(run: Path, out: Path, S: Sim3) -> None:
 
 def test_eval_writes_metrics_and_renders(toy_run: Path, toy_scene: Path) -> None:
     m = evaluate_run(toy_run, toy_scene, EvalConfig(refine_steps=20), progress=False)
-    for k in ("psnr", "ssim", "lpips", "lpips_reason", "psnr_aligned", "ssim_aligned", "views", "method",
-              "protocol", "train_seconds", "num_gaussians"):
+    for k in (
+        "psnr",
+        "ssim",
+        "lpips",
+        "lpips_reason",
+        "psnr_aligned",
+        "ssim_aligned",
+        "views",
+        "method",
+        "protocol",
+        "train_seconds",
+        "num_gaussians",
+    ):
         assert k in m, k
     assert json.loads((toy_run / "metrics.json").read_text())["psnr"] == m["psnr"]
     assert [v["name"] for v in m["views"]] == ["rgb_test/000000", "rgb_test/000001"]

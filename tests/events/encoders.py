@@ -48,7 +48,14 @@ def encode_evt21(x, y, t, p, legacy: bool = False) -> bytes:
         base = int(x[i]) & ~31
         mask = 0
         j = i
-        while j < n and int(t[j]) == tt and y[j] == y[i] and p[j] == p[i] and (int(x[j]) & ~31) == base and not mask >> (int(x[j]) - base) & 1:
+        while (
+            j < n
+            and int(t[j]) == tt
+            and y[j] == y[i]
+            and p[j] == p[i]
+            and (int(x[j]) & ~31) == base
+            and not mask >> (int(x[j]) - base) & 1
+        ):
             mask |= 1 << (int(x[j]) - base)
             j += 1
         typ = 0x1 if p[i] > 0 else 0x0

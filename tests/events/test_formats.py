@@ -49,7 +49,9 @@ def test_evt21(tmp_path, events, legacy):
 
 def test_evt21_legacy_flag_in_separate_header_field(tmp_path, events):
     path = tmp_path / "e.raw"
-    path.write_bytes(raw_header("EVT21", W, H, "% endianness legacy") + encode_evt21(events.x, events.y, events.t, events.p, True))
+    path.write_bytes(
+        raw_header("EVT21", W, H, "% endianness legacy") + encode_evt21(events.x, events.y, events.t, events.p, True)
+    )
     with open_events(path) as r:
         assert r.format == "evt21-legacy" and np.array_equal(_canon(r.load()), _canon(events))
 
@@ -97,8 +99,17 @@ def test_dsec_h5(dsec_file, events):
 
 def test_dsec_time_slice_seeks_by_ms_to_idx_and_matches_brute_force(dsec_file, events):
     t0, t_end = int(events.t[0]), int(events.t[-1])
-    windows = [(0, t0), (DSEC_T_OFFSET, t0 + 1), (t0, t0 + 1000), (t0 + 4_321, t0 + 4_322), (t0 + 2_999, t0 + 7_001),
-               (DSEC_T_OFFSET + 10_000, DSEC_T_OFFSET + 11_000), (t_end - 1500, t_end), (t_end, t_end + 1), (0, 10**9)]
+    windows = [
+        (0, t0),
+        (DSEC_T_OFFSET, t0 + 1),
+        (t0, t0 + 1000),
+        (t0 + 4_321, t0 + 4_322),
+        (t0 + 2_999, t0 + 7_001),
+        (DSEC_T_OFFSET + 10_000, DSEC_T_OFFSET + 11_000),
+        (t_end - 1500, t_end),
+        (t_end, t_end + 1),
+        (0, 10**9),
+    ]
     with open_events(dsec_file) as r:
         for a, b in windows:
             want = events[(events.t >= a) & (events.t < b)]
@@ -121,7 +132,8 @@ def test_aedat4(tmp_path, events):
 
 
 @pytest.mark.parametrize(
-    "plugin, size", [("hal_plugin_gen3_fx3", (640, 480)), ("hal_plugin_gen41_evk3", (1280, 720)), ("hal_plugin_imx636_evk4", (1280, 720))]
+    "plugin, size",
+    [("hal_plugin_gen3_fx3", (640, 480)), ("hal_plugin_gen41_evk3", (1280, 720)), ("hal_plugin_imx636_evk4", (1280, 720))],
 )
 def test_old_header_size_from_plugin_name(tmp_path, events, plugin, size):
     path = tmp_path / "old.raw"
@@ -146,7 +158,9 @@ def test_old_header_without_size_needs_width_height(tmp_path, events, capsys):
 def test_convert_between_formats(tmp_path, events, src_fmt, dst, capsys):
     if src_fmt == "evt2":
         src = tmp_path / "in.raw"
-        src.write_bytes(raw_header("EVT2", W, H) + encode_evt2(events.x, events.y, events.t, events.p, [(int(events.t[5]), 1, 1)]))
+        src.write_bytes(
+            raw_header("EVT2", W, H) + encode_evt2(events.x, events.y, events.t, events.p, [(int(events.t[5]), 1, 1)])
+        )
     elif src_fmt == "dat":
         src = tmp_path / "in.dat"
         src.write_bytes(encode_dat(events.x, events.y, events.t, events.p, W, H))

@@ -29,8 +29,12 @@ def _seed_files() -> dict[str, bytes]:
         np.savez(d / "a.npz", x=_EV.x, y=_EV.y, t=_EV.t, p=_EV.p)
         with zipfile.ZipFile(d / "a.zip", "w") as z:
             z.writestr("e.txt", encode_rpg_text(_EV.x, _EV.y, _EV.t, _EV.p, W, H))
-        out = {"evt3.raw": (d / "a.raw").read_bytes(), "ours.h5": (d / "a.h5").read_bytes(),
-               "a.npz": (d / "a.npz").read_bytes(), "a.zip": (d / "a.zip").read_bytes()}
+        out = {
+            "evt3.raw": (d / "a.raw").read_bytes(),
+            "ours.h5": (d / "a.h5").read_bytes(),
+            "a.npz": (d / "a.npz").read_bytes(),
+            "a.zip": (d / "a.zip").read_bytes(),
+        }
     out["evt2.raw"] = raw_header("EVT2", W, H) + encode_evt2(_EV.x, _EV.y, _EV.t, _EV.p)
     out["evt21.raw"] = raw_header("EVT21", W, H) + encode_evt21(_EV.x, _EV.y, _EV.t, _EV.p)
     out["a.dat"] = encode_dat(_EV.x, _EV.y, _EV.t, _EV.p, W, H)
@@ -93,8 +97,9 @@ mutation = st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), min_s
 # itself crashes (SIGSEGV) or hangs on some corrupted h5 files, a limit of libhdf5 that no reader
 # above it can catch (e.g. flips [(2072, 118), (60521, 204), (301, 167)] hang h5py's open).
 @pytest.mark.parametrize("name", sorted(SEEDS))
-@settings(max_examples=40, deadline=None, derandomize=True, database=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=40, deadline=None, derandomize=True, database=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(flips=mutation, cut=st.one_of(st.none(), st.integers(0, 10**6)))
 def test_mutated_files_decode_or_raise_input_error(tmp_path, name, flips, cut):
     data = bytearray(SEEDS[name])

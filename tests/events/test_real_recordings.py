@@ -12,12 +12,30 @@ from asyncevgs.events import open_events
 
 EXPECTED = {
     "evt3_1280x720_trigger.raw": dict(
-        format="evt3", width=1280, height=720, count=82469, sum_t_us=1222326831810, sum_x=42078718,
-        sum_y=31656267, n_on=41439, t_min_us=14224870, t_max_us=15476187, n_triggers=2,
+        format="evt3",
+        width=1280,
+        height=720,
+        count=82469,
+        sum_t_us=1222326831810,
+        sum_x=42078718,
+        sum_y=31656267,
+        n_on=41439,
+        t_min_us=14224870,
+        t_max_us=15476187,
+        n_triggers=2,
     ),
     "evt3_640x480_triggers.raw": dict(
-        format="evt3", width=640, height=480, count=343474, sum_t_us=2851601611994, sum_x=116731888,
-        sum_y=80879209, n_on=125183, t_min_us=7139845, t_max_us=9218023, n_triggers=4157,
+        format="evt3",
+        width=640,
+        height=480,
+        count=343474,
+        sum_t_us=2851601611994,
+        sum_x=116731888,
+        sum_y=80879209,
+        n_on=125183,
+        t_min_us=7139845,
+        t_max_us=9218023,
+        n_triggers=4157,
     ),
 }
 

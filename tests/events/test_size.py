@@ -211,7 +211,9 @@ def _scene(root: Path, event_file: Path, meta: dict) -> Path:
 def test_check_scene_reports_a_conflict_and_still_scans(tmp_path):
     root = _scene(tmp_path / "s", _dsec(tmp_path / "d.h5", size=(1280, 720), w=1280, h=720), _meta(640, 480))
     rep = check_scene(root)
-    assert any(p.startswith("events.h5: sensor size conflict") and "1280x720" in p and "640x480" in p for p in rep.problems), rep.problems
+    assert any(p.startswith("events.h5: sensor size conflict") and "1280x720" in p and "640x480" in p for p in rep.problems), (
+        rep.problems
+    )
     assert rep.summary["events"]["count"] == 500 and rep.summary["events"]["size_source"] == "file"
     assert any("conflict" in p for p in check_scene(root, scan_events=False).problems)
     with pytest.raises(SensorSizeError, match="conflict"):

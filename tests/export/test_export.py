@@ -52,9 +52,7 @@ def test_ply_is_the_inria_layout_with_the_same_parameters(trained_toy_run: Path,
     assert main(["export", str(trained_toy_run), "--format", "ply", "--out", str(out)]) == 1  # no --overwrite
 
 
-def test_colmap_text_model_reads_back_in_pycolmap_with_the_same_poses(
-    trained_toy_run: Path, toy, tmp_path: Path
-) -> None:
+def test_colmap_text_model_reads_back_in_pycolmap_with_the_same_poses(trained_toy_run: Path, toy, tmp_path: Path) -> None:
     import pycolmap
 
     res = export_run(trained_toy_run, "colmap", tmp_path / "sparse")
@@ -81,9 +79,7 @@ def test_colmap_text_model_reads_back_in_pycolmap_with_the_same_poses(
     assert np.allclose(by_name[f["file"]].project_point(X), (K @ xc)[:2] / xc[2], atol=1e-6)
 
 
-def test_nerfstudio_transforms_round_trip_and_opengl_axes(
-    trained_toy_run: Path, toy_scene: Path, tmp_path: Path
-) -> None:
+def test_nerfstudio_transforms_round_trip_and_opengl_axes(trained_toy_run: Path, toy_scene: Path, tmp_path: Path) -> None:
     out = tmp_path / "ns"
     assert export_run(trained_toy_run, "nerfstudio", out)["frames"] == 6
     obj = json.loads((out / "transforms.json").read_text())

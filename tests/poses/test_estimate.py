@@ -27,9 +27,20 @@ def sim(tmp_path_factory) -> tuple[Path, Path]:
     )
 
     root = tmp_path_factory.mktemp("rig")
-    cfg = SimConfig(preset="room", duration_s=1.0, n_test=1, texture_size=256, severity_px=6.0, event_ss=1, sharp_ss=1,
-                    noise="clean", seed=1, rgb=RgbCameraConfig(width=160, height=96),
-                    event=EventCameraConfig(width=160, height=96), gt_event_rate_hz=40.0)
+    cfg = SimConfig(
+        preset="room",
+        duration_s=1.0,
+        n_test=1,
+        texture_size=256,
+        severity_px=6.0,
+        event_ss=1,
+        sharp_ss=1,
+        noise="clean",
+        seed=1,
+        rgb=RgbCameraConfig(width=160, height=96),
+        event=EventCameraConfig(width=160, height=96),
+        gt_event_rate_hz=40.0,
+    )
     simulate(cfg, root / "scene", progress=False)
     return root / "scene", gt_event_frames(load_scene(root / "scene"), root / "frames", 30)
 

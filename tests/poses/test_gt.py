@@ -41,11 +41,29 @@ def _scene(root: Path, n: int = 4, size=(40, 30)) -> Path:
     for i in range(n):
         rel = f"rgb/{i:06d}.png"
         write_image(root / rel, rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8))
-        frames.append({"name": f"rgb/{i:06d}", "camera": "rgb", "width": size[0], "height": size[1], "K": K,
-                       "camera_from_world": _cam(0.02 * i, np.array([0.1 * i, 0, 0])).tolist(), "file": rel})
+        frames.append(
+            {
+                "name": f"rgb/{i:06d}",
+                "camera": "rgb",
+                "width": size[0],
+                "height": size[1],
+                "K": K,
+                "camera_from_world": _cam(0.02 * i, np.array([0.1 * i, 0, 0])).tolist(),
+                "file": rel,
+            }
+        )
     for j in range(3):  # GT event cameras at 0, 1000, 2000 us
-        frames.append({"name": f"event/{j:06d}", "camera": "event", "width": 32, "height": 24, "K": K,
-                       "camera_from_world": _cam(0.0, np.array([0.1 * j, 0.01, 0])).tolist(), "t_us": 1000 * j})
+        frames.append(
+            {
+                "name": f"event/{j:06d}",
+                "camera": "event",
+                "width": 32,
+                "height": 24,
+                "K": K,
+                "camera_from_world": _cam(0.0, np.array([0.1 * j, 0.01, 0])).tolist(),
+                "t_us": 1000 * j,
+            }
+        )
     write_json(root / "gt" / "cameras.json", frames)
     write_json(root / "scene.json", {"format_version": 1})
     return root

@@ -14,8 +14,9 @@ from asyncevgs.poses.ply import PointCloud, read_points_ply, write_points_ply
 
 def _cloud(n: int = 50, seed: int = 0) -> PointCloud:
     rng = np.random.default_rng(seed)
-    return PointCloud(rng.normal(size=(n, 3)) * 3, rng.integers(0, 256, (n, 3), dtype=np.uint8),
-                      rng.uniform(0, 1, n).astype(np.float32))
+    return PointCloud(
+        rng.normal(size=(n, 3)) * 3, rng.integers(0, 256, (n, 3), dtype=np.uint8), rng.uniform(0, 1, n).astype(np.float32)
+    )
 
 
 def _write_vertices(path: Path, fields: dict[str, np.ndarray], text: bool = False, element: str = "vertex") -> None:
@@ -43,7 +44,14 @@ def test_file_layout(tmp_path: Path) -> None:
     assert path.read_bytes().startswith(b"ply\nformat binary_little_endian 1.0\n")
     el = PlyData.read(str(path))["vertex"]
     assert [(p.name, p.val_dtype) for p in el.properties] == [
-        ("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("confidence", "f4")]
+        ("x", "f4"),
+        ("y", "f4"),
+        ("z", "f4"),
+        ("red", "u1"),
+        ("green", "u1"),
+        ("blue", "u1"),
+        ("confidence", "f4"),
+    ]
 
 
 def test_empty_cloud_round_trip(tmp_path: Path) -> None:
@@ -54,9 +62,19 @@ def test_empty_cloud_round_trip(tmp_path: Path) -> None:
 def test_foreign_ply_without_confidence(tmp_path: Path) -> None:
     path = tmp_path / "plain.ply"
     xyz = np.array([[0, 1, 2], [3, 4, 5]], np.float64)
-    _write_vertices(path, {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2], "nx": np.zeros(2),
-                           "red": np.array([10, 200], np.uint8), "green": np.array([0, 255], np.uint8),
-                           "blue": np.array([7, 8], np.uint8)}, text=True)
+    _write_vertices(
+        path,
+        {
+            "x": xyz[:, 0],
+            "y": xyz[:, 1],
+            "z": xyz[:, 2],
+            "nx": np.zeros(2),
+            "red": np.array([10, 200], np.uint8),
+            "green": np.array([0, 255], np.uint8),
+            "blue": np.array([7, 8], np.uint8),
+        },
+        text=True,
+    )
     pc = read_points_ply(path)
     np.testing.assert_array_equal(pc.xyz, xyz)
     np.testing.assert_array_equal(pc.rgb, [[10, 0, 7], [200, 255, 8]])
@@ -76,8 +94,10 @@ def test_missing_file(tmp_path: Path) -> None:
     assert e.value.path == str(tmp_path / "nope.ply")
 
 
-@pytest.mark.parametrize("content", [b"", b"hello world\n", b"ply\nformat binary_little_endian 1.0\n"
-                                     b"element vertex 10\nproperty float x\nend_header\n\x00\x01"])
+@pytest.mark.parametrize(
+    "content",
+    [b"", b"hello world\n", b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\nend_header\n\x00\x01"],
+)
 def test_not_a_ply(tmp_path: Path, content: bytes) -> None:
     path = tmp_path / "bad.ply"
     path.write_bytes(content)

@@ -22,8 +22,9 @@ from asyncevgs.poses.points import (
 )
 
 BLOBS = np.random.default_rng(0)
-BLOBS = np.concatenate([BLOBS.uniform(-1.5, 1.5, (250, 2)), BLOBS.uniform(0.02, 0.08, (250, 1)),
-                        BLOBS.uniform(0, 1, (250, 3))], 1)  # x, y, radius, r, g, b
+BLOBS = np.concatenate(
+    [BLOBS.uniform(-1.5, 1.5, (250, 2)), BLOBS.uniform(0.02, 0.08, (250, 1)), BLOBS.uniform(0, 1, (250, 3))], 1
+)  # x, y, radius, r, g, b
 
 
 def texture(p: np.ndarray) -> np.ndarray:
@@ -53,8 +54,9 @@ def render(K: np.ndarray, T: np.ndarray, w: int, h: int, gray: bool = False) -> 
     return (img * 255 + 0.5).astype(np.uint8)
 
 
-def make_views(folder: Path, n: int = 4, w: int = 160, h: int = 120, f: float = 150.0,
-               gray: tuple[int, ...] = (), image=render) -> list[PointView]:
+def make_views(
+    folder: Path, n: int = 4, w: int = 160, h: int = 120, f: float = 150.0, gray: tuple[int, ...] = (), image=render
+) -> list[PointView]:
     """n cameras on an arc at z = -2.5 looking at the origin; views listed in ``gray`` are gray
     (and a different, smaller camera)."""
     views = []

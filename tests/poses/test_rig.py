@@ -23,8 +23,15 @@ def _pose(rotvec, centre) -> np.ndarray:
 def _event_path(t_us: np.ndarray) -> np.ndarray:
     """A handheld-like sweep: 1 m to the side over 2 s, with a wobble in all three rotations."""
     s = (t_us - 1e6) / 1e6
-    return np.array([_pose([0.05 * np.sin(3 * si), 0.3 * si + 0.04 * np.sin(5 * si), 0.03 * np.cos(4 * si)],
-                           [si, 0.1 * np.sin(2 * si), 0.05 * si**2]) for si in s])
+    return np.array(
+        [
+            _pose(
+                [0.05 * np.sin(3 * si), 0.3 * si + 0.04 * np.sin(5 * si), 0.03 * np.cos(4 * si)],
+                [si, 0.1 * np.sin(2 * si), 0.05 * si**2],
+            )
+            for si in s
+        ]
+    )
 
 
 def _rig_case(noise_deg: float = 0.05, noise_m: float = 0.002, seed: int = 0):
@@ -40,8 +47,9 @@ def _rig_case(noise_deg: float = 0.05, noise_m: float = 0.002, seed: int = 0):
         d = _pose(rng.normal(0, np.radians(noise_deg), 3), rng.normal(0, noise_m, 3))
         noisy.append(d @ T)
     # the "SfM" trajectory: true poses at the event-frame times (slightly noisy as well)
-    ev = np.array([_pose(rng.normal(0, np.radians(noise_deg / 2), 3), rng.normal(0, noise_m / 2, 3)) @ T
-                   for T in traj_true.at(t_ev)])
+    ev = np.array(
+        [_pose(rng.normal(0, np.radians(noise_deg / 2), 3), rng.normal(0, noise_m / 2, 3)) @ T for T in traj_true.at(t_ev)]
+    )
     return Trajectory(t_ev, ev, max_extrapolate_us=33_333), E, b, t_rgb, np.array(noisy), rgb_true
 
 
@@ -113,8 +121,15 @@ def test_cubic_trajectory_follows_a_shaking_path_better_than_slerp():
 
     def shaky(t):
         s = t / 1e6
-        return np.array([_pose([0.05 * np.sin(10 * si), 0.3 * si + 0.04 * np.sin(15 * si), 0.03 * np.cos(12 * si)],
-                               [si, 0.1 * np.sin(9 * si), 0.05 * si**2]) for si in s])
+        return np.array(
+            [
+                _pose(
+                    [0.05 * np.sin(10 * si), 0.3 * si + 0.04 * np.sin(15 * si), 0.03 * np.cos(12 * si)],
+                    [si, 0.1 * np.sin(9 * si), 0.05 * si**2],
+                )
+                for si in s
+            ]
+        )
 
     truth = shaky(dense)
     lin = Trajectory(knots, shaky(knots))

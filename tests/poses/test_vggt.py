@@ -48,10 +48,12 @@ def look_at(c, target=(0.0, 0.0, D)) -> np.ndarray:
 
 
 # name, camera, width, height, K, camera_from_world
-CAMS = [("rgb/0", "rgb", 320, 180, K_RGB, np.eye(4)),
-        ("evt/0", "event", 346, 260, K_EVT, look_at(np.array([0.3, 0.1, 0.2]))),
-        ("rgb/1", "rgb", 320, 180, K_RGB, look_at(np.array([-0.4, -0.1, 0.1]), (0.2, 0.1, D))),
-        ("evt/1", "event", 346, 260, K_EVT, look_at(np.array([0.5, -0.3, -0.2]), (-0.1, 0.0, D)))]
+CAMS = [
+    ("rgb/0", "rgb", 320, 180, K_RGB, np.eye(4)),
+    ("evt/0", "event", 346, 260, K_EVT, look_at(np.array([0.3, 0.1, 0.2]))),
+    ("rgb/1", "rgb", 320, 180, K_RGB, look_at(np.array([-0.4, -0.1, 0.1]), (0.2, 0.1, D))),
+    ("evt/1", "event", 346, 260, K_EVT, look_at(np.array([0.5, -0.3, -0.2]), (-0.1, 0.0, D))),
+]
 
 
 def texture(X: np.ndarray) -> np.ndarray:
@@ -70,8 +72,18 @@ def plane_hits(K: np.ndarray, T: np.ndarray, w: int, h: int) -> tuple[np.ndarray
 
 
 def inputs_of(cams=CAMS, folder: Path | None = None) -> list[VggtInput]:
-    return [VggtInput(n, (folder or Path("/nonexistent")) / f"{k}.png", cam, w, h, file=f"{n}.png",
-                      t_us=1000 * k if cam == "event" else None) for k, (n, cam, w, h, _, _) in enumerate(cams)]
+    return [
+        VggtInput(
+            n,
+            (folder or Path("/nonexistent")) / f"{k}.png",
+            cam,
+            w,
+            h,
+            file=f"{n}.png",
+            t_us=1000 * k if cam == "event" else None,
+        )
+        for k, (n, cam, w, h, _, _) in enumerate(cams)
+    ]
 
 
 def synthetic_outputs(cams=CAMS, seed=0):
@@ -92,8 +104,14 @@ def synthetic_outputs(cams=CAMS, seed=0):
         img[k] = col.transpose(2, 0, 1)
     conf = rng.uniform(1.0, 30.0, (len(cams), H, W))
     conf[~np.stack([t.valid_mask() for t in tfs])] = 1e6  # would win every ranking if not masked
-    return {"extrinsic": np.stack(ext), "intrinsic": np.stack(intr), "depth": np.stack(depth),
-            "depth_conf": conf, "images_net": img, "transforms": tfs}, np.stack(X)
+    return {
+        "extrinsic": np.stack(ext),
+        "intrinsic": np.stack(intr),
+        "depth": np.stack(depth),
+        "depth_conf": conf,
+        "images_net": img,
+        "transforms": tfs,
+    }, np.stack(X)
 
 
 # ---------------------------------------------------------------- preprocessing and K
@@ -137,8 +155,10 @@ def test_preprocess_geometry_matches_transform(mode):
 def test_K_between_resolutions_agrees_with_projection():
     rng = np.random.default_rng(1)
     K = np.array([[310.0, 0, 171.3], [0, 305.0, 128.9], [0, 0, 1]])
-    for t in (Transform(518 / 346, 392 / 260, 0.0, 63.0, 346, 260, 518, 518),
-              Transform(518 / 300, 1036 / 600, 0.0, -259.0, 300, 600, 518, 518)):
+    for t in (
+        Transform(518 / 346, 392 / 260, 0.0, 63.0, 346, 260, 518, 518),
+        Transform(518 / 300, 1036 / 600, 0.0, -259.0, 300, 600, 518, 518),
+    ):
         Kn = original_to_network_K(K, t)
         np.testing.assert_allclose(network_to_original_K(Kn, t), K, atol=1e-12)
         Xc = np.c_[rng.uniform(-1, 1, (50, 2)), rng.uniform(2, 5, 50)]
@@ -218,15 +238,27 @@ def fake_vggt(monkeypatch, outputs=None, seen=None):
             for T, Kn in zip(o["extrinsic"], o["intrinsic"]):
                 fov_h, fov_w = 2 * np.arctan(images.shape[-2] / 2 / Kn[1, 1]), 2 * np.arctan(images.shape[-1] / 2 / Kn[0, 0])
                 enc.append(np.r_[T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_quat(), fov_h, fov_w])
+
             def f(a):
                 return torch.as_tensor(np.asarray(a), dtype=torch.float32)[None]
 
-            return {"pose_enc": f(enc), "depth": f(o["depth"])[..., None], "depth_conf": f(o["depth_conf"]),
-                    "world_points": f(np.zeros(o["depth"].shape + (3,))), "world_points_conf": f(o["depth_conf"]),
-                    "images": images[None]}
+            return {
+                "pose_enc": f(enc),
+                "depth": f(o["depth"])[..., None],
+                "depth_conf": f(o["depth_conf"]),
+                "world_points": f(np.zeros(o["depth"].shape + (3,))),
+                "world_points_conf": f(o["depth_conf"]),
+                "images": images[None],
+            }
 
-    def pose_encoding_to_extri_intri(pose_encoding, image_size_hw=None, min_focal_length=0.1, max_focal_length=10,
-                                     pose_encoding_type="absT_quaR_FoV", build_intrinsics=True):
+    def pose_encoding_to_extri_intri(
+        pose_encoding,
+        image_size_hw=None,
+        min_focal_length=0.1,
+        max_focal_length=10,
+        pose_encoding_type="absT_quaR_FoV",
+        build_intrinsics=True,
+    ):
         seen["image_size_hw"] = tuple(image_size_hw)
         H, W = image_size_hw
         e = pose_encoding.double()

@@ -14,8 +14,15 @@ import torch
 INPUTS = ("means", "quats", "scales", "opacities", "colors", "viewmats", "backgrounds")
 
 
-def make_scene(seed: int, n: int = 40, n_cameras: int = 2, width: int = 40, height: int = 30,
-               dtype: torch.dtype = torch.float64, sh: int | None = None) -> dict:
+def make_scene(
+    seed: int,
+    n: int = 40,
+    n_cameras: int = 2,
+    width: int = 40,
+    height: int = 30,
+    dtype: torch.dtype = torch.float64,
+    sh: int | None = None,
+) -> dict:
     """Random Gaussians in front of ``n_cameras`` cameras; leaf tensors that require grad."""
     g = torch.Generator().manual_seed(seed)
     f = 0.9 * width
@@ -34,28 +41,48 @@ def make_scene(seed: int, n: int = 40, n_cameras: int = 2, width: int = 40, heig
     for c in range(1, n_cameras):
         a = 0.1 * c
         viewmats[c, :3, :3] = torch.tensor(
-            [[math.cos(a), 0.0, math.sin(a)], [0.0, 1.0, 0.0], [-math.sin(a), 0.0, math.cos(a)]], dtype=torch.float64)
+            [[math.cos(a), 0.0, math.sin(a)], [0.0, 1.0, 0.0], [-math.sin(a), 0.0, math.cos(a)]], dtype=torch.float64
+        )
         viewmats[c, :3, 3] = torch.tensor([0.15 * c, -0.05 * c, 0.1 * c], dtype=torch.float64)
-    Ks = torch.tensor([[f, 0.0, width / 2 + 0.3], [0.0, f * 1.05, height / 2 - 0.2], [0.0, 0.0, 1.0]],
-                      dtype=torch.float64)[None].repeat(n_cameras, 1, 1)
+    Ks = torch.tensor([[f, 0.0, width / 2 + 0.3], [0.0, f * 1.05, height / 2 - 0.2], [0.0, 0.0, 1.0]], dtype=torch.float64)[
+        None
+    ].repeat(n_cameras, 1, 1)
     backgrounds = torch.rand(n_cameras, 3, generator=g, dtype=torch.float64)
-    out = dict(means=means, quats=quats, scales=scales, opacities=opacities, colors=colors,
-               viewmats=viewmats, backgrounds=backgrounds)
+    out = dict(
+        means=means, quats=quats, scales=scales, opacities=opacities, colors=colors, viewmats=viewmats, backgrounds=backgrounds
+    )
     out = {k: v.to(dtype).requires_grad_() for k, v in out.items()}
     out.update(Ks=Ks.to(dtype), width=width, height=height)
     return out
 
 
-def dense_render(means, quats, scales, opacities, colors, viewmats, Ks, width, height, backgrounds=None,
-                 eps2d=0.3, near_plane=0.01, far_plane=1e10, antialiased=False):
+def dense_render(
+    means,
+    quats,
+    scales,
+    opacities,
+    colors,
+    viewmats,
+    Ks,
+    width,
+    height,
+    backgrounds=None,
+    eps2d=0.3,
+    near_plane=0.01,
+    far_plane=1e10,
+    antialiased=False,
+):
     """Reference render [C,H,W,D] and alphas [C,H,W,1] for plain colours [N,D] (autograd)."""
     q = quats / quats.norm(dim=-1, keepdim=True)
     w, x, y, z = q.unbind(-1)
-    R = torch.stack([
-        torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        torch.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        torch.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    R = torch.stack(
+        [
+            torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            torch.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            torch.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
     S = torch.diag_embed(scales)
     cov3 = R @ S @ S @ R.transpose(-1, -2)
     ys, xs = torch.meshgrid(torch.arange(height, dtype=means.dtype), torch.arange(width, dtype=means.dtype), indexing="ij")

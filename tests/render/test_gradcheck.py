@@ -17,9 +17,21 @@ def _check(seed: int, name: str, sh: int | None = None, **kw) -> None:
     def f(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         args = dict(fixed)
         args[name] = x
-        col, alp, _ = rasterization(args["means"], args["quats"], args["scales"], args["opacities"],
-                                    args["colors"], args["viewmats"], s["Ks"], s["width"], s["height"],
-                                    backgrounds=args["backgrounds"], sh_degree=sh, backend="numba", **kw)
+        col, alp, _ = rasterization(
+            args["means"],
+            args["quats"],
+            args["scales"],
+            args["opacities"],
+            args["colors"],
+            args["viewmats"],
+            s["Ks"],
+            s["width"],
+            s["height"],
+            backgrounds=args["backgrounds"],
+            sh_degree=sh,
+            backend="numba",
+            **kw,
+        )
         return col, alp
 
     x = fixed[name].clone().requires_grad_()

@@ -79,13 +79,15 @@ def _train(strategy, steps: int, seed: int = 0):
     s = make_scene(22, n=60, n_cameras=2, width=48, height=32, dtype=torch.float32)
     target, _, _ = rasterization(**_args(make_scene(23, n=60, n_cameras=2, width=48, height=32, dtype=torch.float32)))
     target = target.detach()
-    params = torch.nn.ParameterDict({
-        "means": s["means"].detach().clone(),
-        "scales": torch.log(s["scales"].detach().clone()),
-        "quats": s["quats"].detach().clone(),
-        "opacities": torch.logit(s["opacities"].detach().clone()),
-        "colors": s["colors"].detach().clone(),
-    })
+    params = torch.nn.ParameterDict(
+        {
+            "means": s["means"].detach().clone(),
+            "scales": torch.log(s["scales"].detach().clone()),
+            "quats": s["quats"].detach().clone(),
+            "opacities": torch.logit(s["opacities"].detach().clone()),
+            "colors": s["colors"].detach().clone(),
+        }
+    )
     with torch.no_grad():
         params["opacities"][:5] = -8.0  # these get pruned at the first refinement
     opts = {k: torch.optim.Adam([p], lr=1e-2) for k, p in params.items()}
@@ -93,9 +95,18 @@ def _train(strategy, steps: int, seed: int = 0):
     state = strategy.initialize_state(scene_scale=1.0)
     history = []
     for step in range(steps):
-        col, alp, info = rasterization(params["means"], params["quats"], torch.exp(params["scales"]),
-                                       torch.sigmoid(params["opacities"]), params["colors"], s["viewmats"].detach(),
-                                       s["Ks"], s["width"], s["height"], absgrad=strategy.absgrad)
+        col, alp, info = rasterization(
+            params["means"],
+            params["quats"],
+            torch.exp(params["scales"]),
+            torch.sigmoid(params["opacities"]),
+            params["colors"],
+            s["viewmats"].detach(),
+            s["Ks"],
+            s["width"],
+            s["height"],
+            absgrad=strategy.absgrad,
+        )
         loss = (col - target).abs().mean()
         strategy.step_pre_backward(params, opts, state, step, info)
         loss.backward()
@@ -112,8 +123,9 @@ def _train(strategy, steps: int, seed: int = 0):
 def test_default_strategy_grows_and_prunes_on_cpu(absgrad: bool) -> None:
     from asyncevgs.render import DefaultStrategyFixed
 
-    strat = DefaultStrategyFixed(refine_start_iter=1, refine_every=3, reset_every=1000, grow_grad2d=1e-5,
-                                 prune_opa=0.005, absgrad=absgrad)
+    strat = DefaultStrategyFixed(
+        refine_start_iter=1, refine_every=3, reset_every=1000, grow_grad2d=1e-5, prune_opa=0.005, absgrad=absgrad
+    )
     hist = _train(strat, steps=4)
     n_before, n_after = hist[2][0], hist[3][0]
     assert n_before == 60 and hist[2][2] < 0.005  # the 5 transparent ones are still there

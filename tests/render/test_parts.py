@@ -27,7 +27,8 @@ def test_projection_matches_gsplat_torch(project) -> None:
     radii, means2d, depths, conics, comps = project(*args, s["width"], s["height"], 0.3, 0.01, 1e10, 0.0, True)
     covars, _ = _quat_scale_to_covar_preci(args[1], args[2], compute_preci=False, triu=False)
     g_radii, g_means2d, g_depths, g_conics, g_comps = _fully_fused_projection(
-        args[0], covars, args[4], args[5], s["width"], s["height"], calc_compensations=True)
+        args[0], covars, args[4], args[5], s["width"], s["height"], calc_compensations=True
+    )
     vis = (radii > 0).all(-1)
     assert int(vis.sum()) > 100
     # gsplat's torch version uses a fixed 3.33-sigma radius; ours adds the CUDA opacity-aware bound

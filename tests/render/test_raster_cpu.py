@@ -29,8 +29,13 @@ def test_matches_dense_reference_float64(seed: int, antialiased: bool) -> None:
     s = make_scene(seed, n=40, n_cameras=2)
     mode = "antialiased" if antialiased else "classic"
     col, alp, _ = _render(s, rasterize_mode=mode)
-    rc, ra = dense_render(*(s[k] for k in ("means", "quats", "scales", "opacities", "colors", "viewmats", "Ks")),
-                          s["width"], s["height"], backgrounds=s["backgrounds"], antialiased=antialiased)
+    rc, ra = dense_render(
+        *(s[k] for k in ("means", "quats", "scales", "opacities", "colors", "viewmats", "Ks")),
+        s["width"],
+        s["height"],
+        backgrounds=s["backgrounds"],
+        antialiased=antialiased,
+    )
     assert col.shape == (2, 30, 40, 3) and alp.shape == (2, 30, 40, 1)
     assert float(alp.detach().max()) > 0.5  # the scene is not empty
     torch.testing.assert_close(col, rc, atol=1e-5, rtol=0)
@@ -72,7 +77,7 @@ def test_sh_colours_match_torch_backend(degree: int) -> None:
     for k in INPUTS:
         torch.testing.assert_close(outs["numba"][1][k], outs["torch"][1][k], atol=1e-9, rtol=1e-7)
     if degree < 3:  # coefficients beyond the degree get no gradient
-        assert float(outs["numba"][1]["colors"][:, (degree + 1) ** 2:].abs().max()) == 0.0
+        assert float(outs["numba"][1]["colors"][:, (degree + 1) ** 2 :].abs().max()) == 0.0
 
 
 def test_float32_close_to_float64() -> None:
@@ -105,8 +110,12 @@ def test_edge_cases_behind_outside_degenerate(dense) -> None:
     radii = meta["radii"][0]
     assert (radii[[0, 1, 2, 3, 6]] == 0).all()
     assert (radii[[4, 5, 7]] > 0).all()
-    rc, ra = dense(*(s[k] for k in ("means", "quats", "scales", "opacities", "colors", "viewmats", "Ks")),
-                   s["width"], s["height"], backgrounds=s["backgrounds"])
+    rc, ra = dense(
+        *(s[k] for k in ("means", "quats", "scales", "opacities", "colors", "viewmats", "Ks")),
+        s["width"],
+        s["height"],
+        backgrounds=s["backgrounds"],
+    )
     torch.testing.assert_close(col, rc, atol=1e-5, rtol=0)
     g = _grads(s, (col, alp))
     for k in INPUTS:
@@ -177,11 +186,16 @@ def test_elongated_gaussians_tile_culling(dense) -> None:
     with torch.no_grad():
         g = torch.Generator().manual_seed(3)
         s["scales"][:] = torch.tensor([0.4, 0.006, 0.006], dtype=torch.float64) * torch.exp(
-            0.3 * torch.randn(25, 3, generator=g, dtype=torch.float64))
+            0.3 * torch.randn(25, 3, generator=g, dtype=torch.float64)
+        )
         s["opacities"][:] = 0.02 + 0.97 * torch.rand(25, generator=g, dtype=torch.float64)
     col, alp, meta = _render(s)
-    rc, ra = dense(*(s[k] for k in ("means", "quats", "scales", "opacities", "colors", "viewmats", "Ks")),
-                   s["width"], s["height"], backgrounds=s["backgrounds"])
+    rc, ra = dense(
+        *(s[k] for k in ("means", "quats", "scales", "opacities", "colors", "viewmats", "Ks")),
+        s["width"],
+        s["height"],
+        backgrounds=s["backgrounds"],
+    )
     torch.testing.assert_close(col, rc, atol=1e-5, rtol=0)
     torch.testing.assert_close(alp, ra, atol=1e-5, rtol=0)
     # the culling really is tighter than gsplat's tile rectangles here
@@ -209,6 +223,6 @@ def test_radix_depth_order_matches_stable_argsort() -> None:
     order = kb.depth_order(d.reshape(-1).view(np.uint32), counts, C, N)
     ref = []
     for c in range(C):
-        vis = np.flatnonzero(counts[c * N:(c + 1) * N])
+        vis = np.flatnonzero(counts[c * N : (c + 1) * N])
         ref.append(c * N + vis[np.argsort(d[c, vis], kind="stable")])
     assert np.array_equal(order, np.concatenate(ref))

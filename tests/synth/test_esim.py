@@ -215,7 +215,7 @@ def test_subset_stepping_of_all_pixels_equals_full_frames():
     sub = EventSimulator(w, h, cfg, seed=1)
     ev_sub = [sub.step(frames[0], 0)]
     P = h * w
-    for (k0, k1) in ((1, 3), (4, 6)):  # every pixel sampled at the two full-frame times in between, any order
+    for k0, k1 in ((1, 3), (4, 6)):  # every pixel sampled at the two full-frame times in between, any order
         pix = np.concatenate([np.arange(P)[::-1], np.arange(P)])
         ts = np.repeat([t[k0 + 1], t[k0]], P)
         ii = np.concatenate([frames[k0 + 1].ravel()[::-1], frames[k0].ravel()])
@@ -249,7 +249,11 @@ def test_subset_stepping_follows_each_pixels_own_samples():
         rp = r.y.astype(int) * w + r.x.astype(int)
         keep = np.isin(rp, S) == (mask is inS)
         assert keep.sum() > 20
-        assert np.array_equal(r.t[keep], ev.t[mask]) and np.array_equal(rp[keep], pix[mask]) and np.array_equal(r.p[keep], ev.p[mask])
+        assert (
+            np.array_equal(r.t[keep], ev.t[mask])
+            and np.array_equal(rp[keep], pix[mask])
+            and np.array_equal(r.p[keep], ev.p[mask])
+        )
     np.testing.assert_array_equal(sim._ref[S], with_mid._ref[S])
     rest = np.setdiff1d(np.arange(h * w), S)
     np.testing.assert_array_equal(sim._ref[rest], without._ref[rest])

@@ -19,7 +19,9 @@ def shelf():
 
     p = build_preset("shelf", 0)  # many primitives, thin edges: culling and edge supersampling both matter
     K = intrinsics(W, H, 70)
-    poses = np.stack([look_at(np.array(p.path_start) + np.array([0.04 * k, 0.01 * k, 0.0]), np.array(p.target)) for k in range(3)])
+    poses = np.stack(
+        [look_at(np.array(p.path_start) + np.array([0.04 * k, 0.01 * k, 0.0]), np.array(p.target)) for k in range(3)]
+    )
     return p.renderer(64, 0), K, poses
 
 
@@ -32,7 +34,9 @@ def test_render_pixels_is_bit_identical_to_the_full_frame(shelf, ss, adaptive):
     pix = rng.integers(0, W * H, 900)  # scattered, with repeats, unsorted
     want = np.stack([full[v][q] for v, q in zip(view, pix)])
     for threads in (1, 2):
-        np.testing.assert_array_equal(render_pixels(r, K, poses, W, H, view, pix, ss=ss, adaptive=adaptive, threads=threads), want)
+        np.testing.assert_array_equal(
+            render_pixels(r, K, poses, W, H, view, pix, ss=ss, adaptive=adaptive, threads=threads), want
+        )
     # a pixel's value does not depend on which others are asked for
     np.testing.assert_array_equal(render_pixels(r, K, poses, W, H, view[:7], pix[:7], ss=ss, adaptive=adaptive), want[:7])
 

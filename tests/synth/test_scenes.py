@@ -55,4 +55,6 @@ def test_clutter_fine_is_the_clutter_room_plus_fine_structure():
         kinds.add(len(fine.geometry.kind) - n)
         assert set(fine.textures) <= set(CLUTTER_TEXTURES) and not set(fine.textures) & {"chelsea", "gravel"}
     assert len(kinds) >= 6 and max(kinds) >= 20
-    np.testing.assert_array_equal(np.asarray(build_preset("clutter-fine", 5).geometry.params), np.asarray(build_preset("clutter-fine", 5).geometry.params))
+    np.testing.assert_array_equal(
+        np.asarray(build_preset("clutter-fine", 5).geometry.params), np.asarray(build_preset("clutter-fine", 5).geometry.params)
+    )

@@ -16,8 +16,12 @@ def test_streamed_counts_equal_brute_force(tmp_path, suffix):
     rng = np.random.default_rng(0)
     W, H, n = 37, 23, 50_000
     t = np.sort(rng.integers(1_000, 2_001_000, n)).astype(np.int64)
-    ev = Events(rng.integers(0, W, n).astype(np.uint16), rng.integers(0, H, n).astype(np.uint16), t,
-                rng.choice(np.array([-1, 1], np.int8), n))
+    ev = Events(
+        rng.integers(0, W, n).astype(np.uint16),
+        rng.integers(0, H, n).astype(np.uint16),
+        t,
+        rng.choice(np.array([-1, 1], np.int8), n),
+    )
     path = tmp_path / f"events{suffix}"
     write_events(path, ev, W, H)
     times = np.array([5_000, 300_000, 300_001, 1_200_000, 1_999_999])

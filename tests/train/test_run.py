@@ -20,9 +20,16 @@ from asyncevgs.train.run import Interrupted, train_run
 
 
 def _cfg(method: str = "3dgs", **kw) -> TrainConfig:
-    base = dict(method=method, max_steps=36, sh_degree=1, sh_degree_interval=12, checkpoint_every=10, log_every=5,
-                num_train_renders=1, strategy=StrategyConfig(refine_start_iter=8, refine_stop_iter=30, refine_every=8,
-                                                             reset_every=24, grow_grad2d=2e-5))
+    base = dict(
+        method=method,
+        max_steps=36,
+        sh_degree=1,
+        sh_degree_interval=12,
+        checkpoint_every=10,
+        log_every=5,
+        num_train_renders=1,
+        strategy=StrategyConfig(refine_start_iter=8, refine_stop_iter=30, refine_every=8, reset_every=24, grow_grad2d=2e-5),
+    )
     base.update(kw)
     return TrainConfig(**base)
 
@@ -40,8 +47,9 @@ class Killed(Exception):
 
 
 @pytest.mark.parametrize(("method", "steps", "kill"), [("3dgs", 36, 27), ("deblurgs", 20, 15)])
-def test_killed_and_resumed_equals_uninterrupted(toy_scene: Path, toy_poses: Path, tmp_path: Path, method: str,
-                                                 steps: int, kill: int) -> None:
+def test_killed_and_resumed_equals_uninterrupted(
+    toy_scene: Path, toy_poses: Path, tmp_path: Path, method: str, steps: int, kill: int
+) -> None:
     """Killed between checkpoints (after a densification and, for 3dgs, past an opacity reset), resumed."""
     cfg = _cfg(method, max_steps=steps)
     full = train_run(toy_scene, toy_poses, tmp_path / "full", cfg, progress=False, tensorboard=False)
@@ -114,12 +122,17 @@ def test_run_folder_contents_and_standard_ply(toy_scene: Path, toy_poses: Path, 
     assert list((run / "tb").iterdir()) and list((run / "renders").glob("*.png"))
     v = PlyData.read(str(run / "point_cloud.ply"))["vertex"]
     # the INRIA reader's fields, read by name (gsplat's exporter writes no normals, which it ignores)
-    inria = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2"] + [f"f_rest_{i}" for i in range(9)] + [
-        "opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+    inria = (
+        ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2"]
+        + [f"f_rest_{i}" for i in range(9)]
+        + ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+    )
     assert set(inria) <= {p.name for p in v.properties}  # SH degree 1: 3 x 3 rest coefficients
     assert len(v.data) == s["num_gaussians"]
     p = _params(run)
-    assert torch.allclose(torch.tensor(v["opacity"]), p["opacities"]) and torch.allclose(torch.tensor(v["scale_0"]), p["scales"][:, 0])
+    assert torch.allclose(torch.tensor(v["opacity"]), p["opacities"]) and torch.allclose(
+        torch.tensor(v["scale_0"]), p["scales"][:, 0]
+    )
 
 
 def test_cli_refuses_existing_run_and_bad_options(toy_scene: Path, toy_poses: Path, tmp_path: Path, capsys) -> None:
@@ -156,8 +169,20 @@ def test_cli_ctrl_c_checkpoints_and_resume_finishes(toy_scene: Path, toy_poses: 
     import time
 
     run = tmp_path / "r"
-    cmd = [sys.executable, "-m", "asyncevgs.cli", "train", str(toy_scene), "--poses", str(toy_poses), "--out", str(run),
-           "--max-steps", "1500", "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "asyncevgs.cli",
+        "train",
+        str(toy_scene),
+        "--poses",
+        str(toy_poses),
+        "--out",
+        str(run),
+        "--max-steps",
+        "1500",
+        "--no-progress",
+    ]
     p = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while time.time() < deadline and p.poll() is None:

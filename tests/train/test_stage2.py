@@ -22,10 +22,17 @@ from asyncevgs.train.run import split_steps, train_run
 def _cfg(method: str, **kw) -> TrainConfig:
     base = preset("cpu", method)
     s2 = dataclasses.replace(base.stage2, stage1_steps=kw.pop("stage1_steps", 8), ref_refresh_every=4)
-    base = dataclasses.replace(base, max_steps=kw.pop("max_steps", 12), sh_degree=1, sh_degree_interval=6,
-                               checkpoint_every=5, log_every=1, num_train_renders=1, stage2=s2,
-                               strategy=StrategyConfig(refine_start_iter=4, refine_stop_iter=10, refine_every=4,
-                                                       reset_every=8, grow_grad2d=2e-5))
+    base = dataclasses.replace(
+        base,
+        max_steps=kw.pop("max_steps", 12),
+        sh_degree=1,
+        sh_degree_interval=6,
+        checkpoint_every=5,
+        log_every=1,
+        num_train_renders=1,
+        stage2=s2,
+        strategy=StrategyConfig(refine_start_iter=4, refine_stop_iter=10, refine_every=4, reset_every=8, grow_grad2d=2e-5),
+    )
     return dataclasses.replace(base, **kw)
 
 
@@ -80,8 +87,7 @@ def test_pose_refinement_recovers_a_perturbed_camera(toy) -> None:
     e0 = err()
     for _ in range(150):
         vm = opt(T_bad[None], torch.tensor([0]))
-        img, _, _ = rasterization(g["means"], g["quats"], g["scales"], g["opacities"], g["colors"], vm, K[None],
-                                  toy.W, toy.H)
+        img, _, _ = rasterization(g["means"], g["quats"], g["scales"], g["opacities"], g["colors"], vm, K[None], toy.W, toy.H)
         photometric_loss(img, target, 0.2).backward()
         adam.step()
         adam.zero_grad()
@@ -108,8 +114,9 @@ def test_methods_and_ablations_set_their_parts() -> None:
 
 
 def test_max_steps_splits_in_the_schedules_proportion() -> None:
-    cfg = dataclasses.replace(preset("cpu", "ours"), max_steps=900, stage2=dataclasses.replace(
-        preset("cpu", "ours").stage2, stage1_steps=300))
+    cfg = dataclasses.replace(
+        preset("cpu", "ours"), max_steps=900, stage2=dataclasses.replace(preset("cpu", "ours").stage2, stage1_steps=300)
+    )
     assert split_steps(cfg, None) == (300, None)
     assert split_steps(cfg, 120) == (30, 90)
     assert split_steps(cfg, 10**6)[0] == 300
@@ -143,8 +150,9 @@ def test_event_views_counts_match_a_brute_force_count(event_scene, tmp_path: Pat
     # at half resolution the counts are block means
     half = load_event_views(fr, [poses.image_path(f, scene_dir) for f in fr], W // 2)
     attach_counts(half, scene.events, W, H, tmp_path)
-    assert half.factor == 2 and torch.allclose(half.pair_counts(3), torch.from_numpy(
-        brute.reshape(H // 2, 2, W // 2, 2).mean(axis=(1, 3))).float())
+    assert half.factor == 2 and torch.allclose(
+        half.pair_counts(3), torch.from_numpy(brute.reshape(H // 2, 2, W // 2, 2).mean(axis=(1, 3))).float()
+    )
 
 
 def test_event_views_refuse_bad_frames(event_scene) -> None:
@@ -185,8 +193,9 @@ def test_ours_runs_both_stages_and_writes_refined_cameras(event_scene, tmp_path:
     moved = [np.abs(np.array(f["camera_from_world"]) - np.array(given[f["name"]]["camera_from_world"])).max() for f in cams]
     assert 0 < max(moved) < 0.05  # refined, by small deltas
     # the ablation without L_struct: same run without that term
-    s2 = train_run(scene_dir, poses_dir, tmp_path / "nostruct", _cfg("ours-no-struct"), progress=False,
-                   tensorboard=False, stage1=run)
+    s2 = train_run(
+        scene_dir, poses_dir, tmp_path / "nostruct", _cfg("ours-no-struct"), progress=False, tensorboard=False, stage1=run
+    )
     log2 = [json.loads(ln) for ln in (tmp_path / "nostruct" / "log.jsonl").read_text().splitlines()]
     assert "struct" not in log2[-1] and "reg_e" in log2[-1]
     assert not (tmp_path / "nostruct" / "stage1").exists() and s2["stage1_source"].endswith("stage1.ckpt")
@@ -256,7 +265,9 @@ def test_ours_max_steps_then_resume_finishes_both_stages(event_scene, tmp_path: 
     assert not (tmp_path / "r" / "stage1.ckpt").exists()
     s = train_run(scene_dir, poses_dir, tmp_path / "r", cfg, resume=True, progress=False, tensorboard=False)
     assert s["complete"] and s["stage1_complete"] and s["stage1_steps"] == 8 and s["steps"] == 6
-    assert _same(ckpt.load(tmp_path / "r" / "stage1.ckpt")["params"], ckpt.load(tmp_path / "r" / "stage1" / "splats.ckpt")["params"])
+    assert _same(
+        ckpt.load(tmp_path / "r" / "stage1.ckpt")["params"], ckpt.load(tmp_path / "r" / "stage1" / "splats.ckpt")["params"]
+    )
     # an unfinished run cannot serve as --stage1; a finished one can
     cut = tmp_path / "cut"
     train_run(scene_dir, poses_dir, cut, cfg, stop_at=3, progress=False, tensorboard=False)

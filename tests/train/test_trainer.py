@@ -15,13 +15,23 @@ from asyncevgs.train.views import Views
 
 
 def _views(images: np.ndarray, cams: list[np.ndarray], K: np.ndarray) -> Views:
-    return Views([f"rgb/{i}" for i in range(len(cams))], torch.from_numpy(images).float(),
-                 torch.tensor(np.stack(cams), dtype=torch.float32), torch.tensor(np.stack([K] * len(cams)), dtype=torch.float32), 1)
+    return Views(
+        [f"rgb/{i}" for i in range(len(cams))],
+        torch.from_numpy(images).float(),
+        torch.tensor(np.stack(cams), dtype=torch.float32),
+        torch.tensor(np.stack([K] * len(cams)), dtype=torch.float32),
+        1,
+    )
 
 
 def _no_refine(**kw) -> TrainConfig:
-    return TrainConfig(max_steps=kw.pop("max_steps", 300), sh_degree=0, checkpoint_every=10**9,
-                       strategy=StrategyConfig(refine_start_iter=10**9, refine_stop_iter=10**9, reset_every=10**9), **kw)
+    return TrainConfig(
+        max_steps=kw.pop("max_steps", 300),
+        sh_degree=0,
+        checkpoint_every=10**9,
+        strategy=StrategyConfig(refine_start_iter=10**9, refine_stop_iter=10**9, reset_every=10**9),
+        **kw,
+    )
 
 
 def test_view_order_visits_every_view_once_per_epoch() -> None:
@@ -62,8 +72,11 @@ def _toy_trainer(toy, cfg: TrainConfig) -> Trainer:
 
 
 def test_densification_and_opacity_reset_fire(toy) -> None:
-    cfg = TrainConfig(max_steps=60, sh_degree=0, strategy=StrategyConfig(
-        refine_start_iter=5, refine_stop_iter=55, refine_every=10, reset_every=40, grow_grad2d=1e-5))
+    cfg = TrainConfig(
+        max_steps=60,
+        sh_degree=0,
+        strategy=StrategyConfig(refine_start_iter=5, refine_stop_iter=55, refine_every=10, reset_every=40, grow_grad2d=1e-5),
+    )
     tr = _toy_trainer(toy, cfg)
     counts = []
     for _ in range(41):  # steps 0..40: the reset fires inside step 40
@@ -78,8 +91,13 @@ def test_densification_and_opacity_reset_fire(toy) -> None:
 
 
 def test_cap_bounds_growth(toy) -> None:
-    cfg = TrainConfig(max_steps=60, sh_degree=0, strategy=StrategyConfig(
-        refine_start_iter=5, refine_stop_iter=55, refine_every=10, reset_every=10**6, grow_grad2d=1e-6, cap_max=40))
+    cfg = TrainConfig(
+        max_steps=60,
+        sh_degree=0,
+        strategy=StrategyConfig(
+            refine_start_iter=5, refine_stop_iter=55, refine_every=10, reset_every=10**6, grow_grad2d=1e-6, cap_max=40
+        ),
+    )
     tr = _toy_trainer(toy, cfg)
     for _ in range(50):
         tr.train_step()

@@ -162,7 +162,9 @@ class _Motion:
         self.shake_f = np.zeros(2)
         self.shake_ph = np.zeros(2)
 
-    def add_shake(self, rng: np.random.Generator, amp_px: tuple[float, float], hz: tuple[float, float], duration_s: float) -> None:
+    def add_shake(
+        self, rng: np.random.Generator, amp_px: tuple[float, float], hz: tuple[float, float], duration_s: float
+    ) -> None:
         """Add a sinusoidal hand shake per axis (amplitude in sensor pixels, frequency in Hz)."""
         self.shake_amp = rng.uniform(amp_px[0], amp_px[1], 2) * self.zoom0
         self.shake_f = rng.uniform(hz[0], hz[1], 2) * duration_s  # cycles over s in [0, 1]
@@ -289,7 +291,15 @@ def _simulate_one(sd: int, cfg: SequenceConfig, split: Split) -> tuple[np.ndarra
     raise InputError(f"could not simulate a sequence for seed {sd}")
 
 
-def map_seeds(fn: Callable[..., R], seeds: list[int], args: tuple, workers: int = 1, desc: str = "", progress: bool = True, chunksize: int = 1) -> list[R]:
+def map_seeds(
+    fn: Callable[..., R],
+    seeds: list[int],
+    args: tuple,
+    workers: int = 1,
+    desc: str = "",
+    progress: bool = True,
+    chunksize: int = 1,
+) -> list[R]:
     """``[fn(sd, *args) for sd in seeds]`` behind a progress bar; ``workers`` > 1 runs them in that many
     spawned processes (results in seed order; the same as serial when ``fn`` depends on its arguments only)."""
     from tqdm import tqdm
@@ -313,7 +323,9 @@ def map_seeds(fn: Callable[..., R], seeds: list[int], args: tuple, workers: int 
     return results
 
 
-def make_dataset(seeds: range | list[int], cfg: SequenceConfig, split: Split = "train", progress: bool = True, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def make_dataset(
+    seeds: range | list[int], cfg: SequenceConfig, split: Split = "train", progress: bool = True, workers: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
     """Stack sequences: voxels float32 [S, T, B, H, W], gt float32 [S, T, H, W]; flat textures are skipped
     (the next seed is tried) so the count is exact. ``workers`` > 1 simulates in that many processes;
     every sequence depends on its seed only, so the arrays are the same for any worker count."""

@@ -121,7 +121,9 @@ def load_scene_stream(root: str | Path) -> SceneStream:
     return SceneStream(events, W, H, times, gt, C, root.name)
 
 
-def stream_sequences(s: SceneStream, num_bins: int, hpf_inputs: tuple[float, ...], seq_windows: int) -> tuple[np.ndarray, np.ndarray]:
+def stream_sequences(
+    s: SceneStream, num_bins: int, hpf_inputs: tuple[float, ...], seq_windows: int
+) -> tuple[np.ndarray, np.ndarray]:
     """One window per GT interval -> (inputs float16 [S, T, C, H, W], GT linear float32 [S, T, H, W]), T = ``seq_windows``."""
     if seq_windows < 1:
         raise InputError(f"seq_windows must be >= 1, got {seq_windows}")
@@ -136,7 +138,9 @@ def stream_sequences(s: SceneStream, num_bins: int, hpf_inputs: tuple[float, ...
     n = len(s.times_us) // seq_windows
     if n == 0:
         raise InputError(f"scene {s.name} has {len(s.times_us)} GT frames, fewer than seq_windows = {seq_windows}")
-    return x[: n * seq_windows].reshape(n, seq_windows, *x.shape[1:]), s.gt[: n * seq_windows].reshape(n, seq_windows, s.height, s.width)
+    return x[: n * seq_windows].reshape(n, seq_windows, *x.shape[1:]), s.gt[: n * seq_windows].reshape(
+        n, seq_windows, s.height, s.width
+    )
 
 
 def scene_key(seed: int, cfg: SceneSetConfig) -> str:
@@ -156,11 +160,15 @@ def cached_scene(seed: int, cfg: SceneSetConfig, cache_dir: str | Path, threads:
     return root
 
 
-def _scene_one(seed: int, cfg: SceneSetConfig, inputs: tuple[int, tuple[float, ...]], cache_dir: str | None, threads: int) -> tuple[np.ndarray, np.ndarray]:
+def _scene_one(
+    seed: int, cfg: SceneSetConfig, inputs: tuple[int, tuple[float, ...]], cache_dir: str | None, threads: int
+) -> tuple[np.ndarray, np.ndarray]:
     if cache_dir is not None:
         return stream_sequences(load_scene_stream(cached_scene(seed, cfg, cache_dir, threads)), *inputs, cfg.seq_windows)
     with tempfile.TemporaryDirectory(prefix="asyncevgs_e2v_scene_") as tmp:
-        return stream_sequences(load_scene_stream(simulate_scene(seed, cfg, Path(tmp) / "scene", threads)), *inputs, cfg.seq_windows)
+        return stream_sequences(
+            load_scene_stream(simulate_scene(seed, cfg, Path(tmp) / "scene", threads)), *inputs, cfg.seq_windows
+        )
 
 
 def make_scene_dataset(seeds: range | list[int], cfg: SceneSetConfig, num_bins: int = 5, hpf_inputs: tuple[float, ...] = (), progress: bool = True,

@@ -44,17 +44,36 @@ from asyncevgs.fileio import write_json
 def build(cfg: TrainConfig) -> FireNet | E2VIDRecurrent:
     """Fresh model for a config (initialised from the torch seed)."""
     if cfg.arch == "FireNet":
-        return FireNet(FireNetConfig(num_bins=cfg.data.num_bins, base_num_channels=cfg.base_channels, final_activation="sigmoid", hpf_inputs=cfg.data.hpf_inputs,
-                                     hpf_skip=cfg.hpf_skip, trunk_hpf=cfg.trunk_hpf))
+        return FireNet(
+            FireNetConfig(
+                num_bins=cfg.data.num_bins,
+                base_num_channels=cfg.base_channels,
+                final_activation="sigmoid",
+                hpf_inputs=cfg.data.hpf_inputs,
+                hpf_skip=cfg.hpf_skip,
+                trunk_hpf=cfg.trunk_hpf,
+            )
+        )
     if cfg.arch == "E2VIDRecurrent":
         if cfg.hpf_skip:
             raise InputError("hpf_skip is implemented for FireNet only")
-        return E2VIDRecurrent(E2VIDConfig(num_bins=cfg.data.num_bins, base_num_channels=cfg.base_channels, hpf_inputs=cfg.data.hpf_inputs, norm=cfg.norm))
+        return E2VIDRecurrent(
+            E2VIDConfig(
+                num_bins=cfg.data.num_bins, base_num_channels=cfg.base_channels, hpf_inputs=cfg.data.hpf_inputs, norm=cfg.norm
+            )
+        )
     raise InputError(f"unknown arch {cfg.arch!r} (FireNet | E2VIDRecurrent)")
 
 
-def chunk_loss(model: torch.nn.Module, vox: torch.Tensor, gt_lin: torch.Tensor, lc: LossConfig, state: Any = None,
-               prev: tuple[torch.Tensor, torch.Tensor] | None = None, burn_in: int | None = None) -> tuple[torch.Tensor, Any, tuple]:
+def chunk_loss(
+    model: torch.nn.Module,
+    vox: torch.Tensor,
+    gt_lin: torch.Tensor,
+    lc: LossConfig,
+    state: Any = None,
+    prev: tuple[torch.Tensor, torch.Tensor] | None = None,
+    burn_in: int | None = None,
+) -> tuple[torch.Tensor, Any, tuple]:
     """Mean loss over the windows of a batch of sequence pieces. vox [B, T, bins, H, W], gt_lin [B, T, H, W] linear.
 
     ``state`` and ``prev`` (last output and GT, for the temporal term) continue an earlier piece of the
@@ -70,7 +89,9 @@ def chunk_loss(model: torch.nn.Module, vox: torch.Tensor, gt_lin: torch.Tensor, 
         if k >= burn:
             g = gt[:, k]
             fit = affine_fit(o, g)
-            loss = (fit - g).abs().mean() + lc.w_ssim * (1 - ssim(fit[:, None], g[:, None])).mean() + lc.w_abs * (o - g).abs().mean()
+            loss = (
+                (fit - g).abs().mean() + lc.w_ssim * (1 - ssim(fit[:, None], g[:, None])).mean() + lc.w_abs * (o - g).abs().mean()
+            )
             if lc.w_correction > 0:
                 loss = loss + lc.w_correction * model.last_correction.abs().mean()
             if prev_out is not None:
@@ -135,8 +156,18 @@ def cosine_lr(peak: float, warmup: int, iterations: int) -> Callable[[int], floa
     return lr_at
 
 
-def optimise(model: torch.nn.Module, vox16: torch.Tensor, gt: torch.Tensor, steps: int, lr_at: Callable[[int], float], batch: int, chunk: int,
-             lc: LossConfig, g: torch.Generator, device: torch.device | str = "cpu") -> Iterator[tuple[int, float]]:
+def optimise(
+    model: torch.nn.Module,
+    vox16: torch.Tensor,
+    gt: torch.Tensor,
+    steps: int,
+    lr_at: Callable[[int], float],
+    batch: int,
+    chunk: int,
+    lc: LossConfig,
+    g: torch.Generator,
+    device: torch.device | str = "cpu",
+) -> Iterator[tuple[int, float]]:
     """Adam steps over a pool of sequences; yields (step, loss) after each.
 
     vox16 [S, T, C, H, W] (float16 to halve memory), gt [S, T, H, W] linear. Each step draws ``batch``
@@ -180,7 +211,9 @@ def _load_init(model: torch.nn.Module, sd: dict[str, torch.Tensor], modules: tup
     model.load_state_dict(take, strict=False)
 
 
-def validation_set(cfg: TrainConfig, progress: bool = True, scene_cache: str | Path | None = None) -> tuple[np.ndarray, np.ndarray]:
+def validation_set(
+    cfg: TrainConfig, progress: bool = True, scene_cache: str | Path | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """A config's held-out set: (inputs [S, T, C, H, W], GT [S, T, H, W] linear). Planar: ``val_sequences``
     sequences on held-out pictures; 3D: ``val_scenes`` scenes from ``VAL_SCENE_SEED`` (any training seed)."""
     if cfg.scenes is None:
@@ -195,7 +228,9 @@ def training_device(name: str) -> torch.device:
         return torch.device("cpu")
     elif name == "cuda":
         if not torch.cuda.is_available():
-            raise InputError("device 'cuda' asked for, but this torch sees no CUDA GPU (torch.cuda.is_available() is False); train with device 'cpu'")
+            raise InputError(
+                "device 'cuda' asked for, but this torch sees no CUDA GPU (torch.cuda.is_available() is False); train with device 'cpu'"
+            )
         return torch.device("cuda")
     else:
         raise InputError(f"unknown training device {name!r} (cpu | cuda)")
@@ -209,11 +244,19 @@ def check_config(cfg: TrainConfig, stop_after: int | None = None, scene_cache: s
         raise InputError(f"chunk must be >= 0 windows, got {cfg.chunk}")
     if scene_cache is not None and cfg.scenes is None:
         raise InputError("scene_cache (--scene-cache) is for configs on 3D-simulator scenes; this one uses the planar generator")
-    if cfg.mix_scenes is not None and (cfg.scenes is None or cfg.mix_train_scenes <= 0 or cfg.mix_scenes.seq_windows != cfg.scenes.seq_windows
-                                       or (cfg.mix_scenes.width, cfg.mix_scenes.height) != (cfg.scenes.width, cfg.scenes.height)):
-        raise InputError("mix_scenes adds 3D scenes to a scenes config: it needs scenes, mix_train_scenes > 0 and the same seq_windows and size")
+    if cfg.mix_scenes is not None and (
+        cfg.scenes is None
+        or cfg.mix_train_scenes <= 0
+        or cfg.mix_scenes.seq_windows != cfg.scenes.seq_windows
+        or (cfg.mix_scenes.width, cfg.mix_scenes.height) != (cfg.scenes.width, cfg.scenes.height)
+    ):
+        raise InputError(
+            "mix_scenes adds 3D scenes to a scenes config: it needs scenes, mix_train_scenes > 0 and the same seq_windows and size"
+        )
     if cfg.scenes is not None and not (cfg.train_scenes > 0 and cfg.val_scenes > 0 and 0 <= cfg.seed < 9):
-        raise InputError(f"3D-scene training needs train_scenes and val_scenes > 0 and a seed in 0..8, got {cfg.train_scenes}, {cfg.val_scenes}, {cfg.seed}")
+        raise InputError(
+            f"3D-scene training needs train_scenes and val_scenes > 0 and a seed in 0..8, got {cfg.train_scenes}, {cfg.val_scenes}, {cfg.seed}"
+        )
     if stop_after is not None and not 0 < stop_after <= cfg.iterations:
         raise InputError(f"stop_after must be in 1..{cfg.iterations}, got {stop_after}")
     return training_device(cfg.device)
@@ -242,7 +285,9 @@ def fit(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_after
     t_start = time.time()
     cpu_start = time.process_time()  # wall time includes SIGSTOP pauses by other jobs; CPU time does not
     if cfg.scenes is None:
-        tr_vox, tr_gt = make_dataset(range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.train_sequences), cfg.data, "train", progress, workers=cfg.threads)
+        tr_vox, tr_gt = make_dataset(
+            range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.train_sequences), cfg.data, "train", progress, workers=cfg.threads
+        )
     else:
         tr_vox, tr_gt = make_scene_dataset(range(cfg.seed * 100_000, cfg.seed * 100_000 + cfg.train_scenes), cfg.scenes, cfg.data.num_bins,
                                            cfg.data.hpf_inputs, progress, cfg.threads, scene_cache)  # fmt: skip
@@ -258,7 +303,9 @@ def fit(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_after
     t_data = time.time() - t_start
     model = build(cfg)
     if init_info is not None:
-        init_model, init_info["widened_from"] = widen_to(init_model, model, torch.Generator().manual_seed(cfg.seed), cfg.widen_noise)
+        init_model, init_info["widened_from"] = widen_to(
+            init_model, model, torch.Generator().manual_seed(cfg.seed), cfg.widen_noise
+        )
         _load_init(model, init_model.state_dict(), cfg.init_modules, init_checkpoint)
         init_info["modules"] = list(cfg.init_modules) or "all"
         model.train()
@@ -268,7 +315,11 @@ def fit(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_after
                  "init": init_info, "val": [], "loss": []}  # fmt: skip
     if init_info is not None:  # where the run starts from, on the same validation set
         log["val_start"] = evaluate(model, va_vox, va_gt, cfg.loss.burn_in)
-        print(f"[e2v train] start (init weights): held-out SSIM {log['val_start']['ssim']:.4f} MSE {log['val_start']['mse']:.5f}", file=sys.stderr, flush=True)
+        print(
+            f"[e2v train] start (init weights): held-out SSIM {log['val_start']['ssim']:.4f} MSE {log['val_start']['mse']:.5f}",
+            file=sys.stderr,
+            flush=True,
+        )
     bar = tqdm(total=steps, desc="training", disable=not progress, file=sys.stderr)
     running = None
     schedule = cosine_lr(cfg.lr, cfg.warmup, cfg.iterations)
@@ -284,13 +335,24 @@ def fit(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_after
             v["elapsed_s"] = time.time() - t_start
             v["cpu_s"] = time.process_time() - cpu_start
             log["val"].append(v)
-            print(f"[e2v train] step {step + 1}: held-out SSIM {v['ssim']:.4f} MSE {v['mse']:.5f} ({v['elapsed_s']:.0f} s)", file=sys.stderr, flush=True)
+            print(
+                f"[e2v train] step {step + 1}: held-out SSIM {v['ssim']:.4f} MSE {v['mse']:.5f} ({v['elapsed_s']:.0f} s)",
+                file=sys.stderr,
+                flush=True,
+            )
             save_checkpoint(out_dir / "model.pt", model, {"train_step": step + 1})
             write_json(out_dir / "train_log.json", log)
     log["train_seconds"] = time.time() - t_start
     log["train_cpu_seconds"] = time.process_time() - cpu_start
     log["steps_run"] = steps
-    meta = {"train_step": steps, "schedule_iterations": cfg.iterations, "train_seconds": round(log["train_seconds"], 1), "train_cpu_seconds": round(log["train_cpu_seconds"], 1), "seed": cfg.seed, "val_ssim": log["val"][-1]["ssim"]}
+    meta = {
+        "train_step": steps,
+        "schedule_iterations": cfg.iterations,
+        "train_seconds": round(log["train_seconds"], 1),
+        "train_cpu_seconds": round(log["train_cpu_seconds"], 1),
+        "seed": cfg.seed,
+        "val_ssim": log["val"][-1]["ssim"],
+    }
     save_checkpoint(out_dir / "model.pt", model, meta)
     write_json(out_dir / "train_log.json", log)
     return log

@@ -46,7 +46,9 @@ class TrainConfig:
     trunk_hpf: bool = True  # FireNet with hpf_skip: the layers below the output see the hpf states too
     train_sequences: int = 320  # simulated training pool size
     val_sequences: int = 24  # held-out sequences (held-out pictures / texture seeds)
-    data: SequenceConfig = field(default_factory=SequenceConfig)  # how sequences are simulated (and the model inputs: num_bins, hpf_inputs)
+    data: SequenceConfig = field(
+        default_factory=SequenceConfig
+    )  # how sequences are simulated (and the model inputs: num_bins, hpf_inputs)
     # 3D-simulator scenes (data3d.py) instead of the planar generator: the pool is train_scenes scenes
     # (seeds seed * 100000..), validation val_scenes others (seeds VAL_SCENE_SEED..); None: planar data
     scenes: SceneSetConfig | None = None
@@ -81,15 +83,27 @@ class TrainConfig:
 _TRUNK = ("head", "G1", "R1", "G2", "R2")  # FireNet layers below the output
 VAL_SCENE_SEED = 900_000  # first seed of the 3D validation scenes (training scenes use seed * 100000 + i, seed < 9)
 
+
 def _clean_stage(train_scenes: int, iterations: int, lr: float, val_every: int, init: str) -> TrainConfig:
     """A stage of the clean network's recipe: firenet-3d-cpu's setup on clean clutter scenes only."""
     return TrainConfig(
-        data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256, noise="clean"), train_scenes=train_scenes, val_scenes=4,
-        iterations=iterations, batch=4, chunk=16, lr=lr, warmup=0, val_every=val_every, init=init,
+        data=SequenceConfig(hpf_inputs=(1.0, 10.0)),
+        scenes=SceneSetConfig(seq_windows=256, noise="clean"),
+        train_scenes=train_scenes,
+        val_scenes=4,
+        iterations=iterations,
+        batch=4,
+        chunk=16,
+        lr=lr,
+        warmup=0,
+        val_every=val_every,
+        init=init,
     )
 
+
 _FINE = replace(  # round 9's run (see PRESETS)
-    _clean_stage(48, 1000, 1e-4, 250, "firenet-3d-clean-cpu"), mix_scenes=SceneSetConfig(preset="clutter-fine", seq_windows=256, noise="clean"),
+    _clean_stage(48, 1000, 1e-4, 250, "firenet-3d-clean-cpu"),
+    mix_scenes=SceneSetConfig(preset="clutter-fine", seq_windows=256, noise="clean"),
     mix_train_scenes=32,
 )
 
@@ -99,7 +113,11 @@ PRESETS: dict[str, TrainConfig] = {
     # second stage (issue 4, round 2): continues firenet-hpf-cpu's weights on twice the pool, half of it
     # with long event histories in the hpf inputs (pre-roll), 600 more steps at half the peak lr
     "firenet-hpf-long-cpu": TrainConfig(
-        train_sequences=640, data=SequenceConfig(hpf_inputs=(1.0, 10.0), preroll_fraction=0.5), iterations=600, lr=1e-3, warmup=20,
+        train_sequences=640,
+        data=SequenceConfig(hpf_inputs=(1.0, 10.0), preroll_fraction=0.5),
+        iterations=600,
+        lr=1e-3,
+        warmup=20,
         init="firenet-hpf-cpu",
     ),
     # round 3 (issue 4, not shipped): the residual FireNet (hpf_skip: it starts as the filter bank with
@@ -108,29 +126,74 @@ PRESETS: dict[str, TrainConfig] = {
     # of them after a pre-roll of random length (the filters must be up to a second old, as in a
     # recording, while 128 dense windows span only ~0.1-0.3 s)
     "firenet-skip-cpu": TrainConfig(
-        hpf_skip=True, trunk_hpf=False, train_sequences=256, val_sequences=16, chunk=16, iterations=640, lr=2e-3, warmup=30, loss=LossConfig(w_correction=0.05),
-        data=SequenceConfig(hpf_inputs=(1.0, 10.0), num_windows=128, events_per_pixel=(0.1, 0.6), shake_px=(4.0, 20.0), preroll_fraction=0.75,
-                            preroll_start="random"),
+        hpf_skip=True,
+        trunk_hpf=False,
+        train_sequences=256,
+        val_sequences=16,
+        chunk=16,
+        iterations=640,
+        lr=2e-3,
+        warmup=30,
+        loss=LossConfig(w_correction=0.05),
+        data=SequenceConfig(
+            hpf_inputs=(1.0, 10.0),
+            num_windows=128,
+            events_per_pixel=(0.1, 0.6),
+            shake_px=(4.0, 20.0),
+            preroll_fraction=0.75,
+            preroll_start="random",
+        ),
     ),
     # round 4 (issue 4, the shipped weights): firenet-hpf-cpu's weights fine-tuned on 3D-simulator
     # scenes of the random clutter preset (none of the benchmark presets): 48 scenes of 1 s at 96x54,
     # half clean, one window per 1 ms GT interval, 256-window sequences (the filters carry the scene's
     # history before them) trained in pieces of 16 windows
     "firenet-3d-cpu": TrainConfig(
-        data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256), train_scenes=48, val_scenes=4, iterations=800, batch=4,
-        chunk=16, lr=5e-4, warmup=0, val_every=200, init="firenet-hpf-cpu",
+        data=SequenceConfig(hpf_inputs=(1.0, 10.0)),
+        scenes=SceneSetConfig(seq_windows=256),
+        train_scenes=48,
+        val_scenes=4,
+        iterations=800,
+        batch=4,
+        chunk=16,
+        lr=5e-4,
+        warmup=0,
+        val_every=200,
+        init="firenet-hpf-cpu",
     ),
     # the same for the residual FireNet (hpf_skip) on firenet-hpf-cpu's trunk (round 4, not shipped:
     # better on clean 3D scenes, worse on noisy ones and on the planar generator; MODEL_CARD.md)
     "firenet-3d-skip-cpu": TrainConfig(
-        hpf_skip=True, data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256), train_scenes=48, val_scenes=4,
-        iterations=800, batch=4, chunk=16, lr=5e-4, warmup=0, val_every=200, init="firenet-hpf-cpu", init_modules=_TRUNK,
+        hpf_skip=True,
+        data=SequenceConfig(hpf_inputs=(1.0, 10.0)),
+        scenes=SceneSetConfig(seq_windows=256),
+        train_scenes=48,
+        val_scenes=4,
+        iterations=800,
+        batch=4,
+        chunk=16,
+        lr=5e-4,
+        warmup=0,
+        val_every=200,
+        init="firenet-hpf-cpu",
+        init_modules=_TRUNK,
     ),
     # round 5 (issue 4, not shipped): an E2VID-class recurrent UNet (3 stride-2 encoders, base width 8,
     # 671k parameters, no normalisation) with the two hpf input channels, from scratch on the same scenes
     "e2vid8-3d-cpu": TrainConfig(
-        arch="E2VIDRecurrent", base_channels=8, norm=None, data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(seq_windows=256),
-        train_scenes=48, val_scenes=4, iterations=1200, batch=4, chunk=16, lr=1e-3, warmup=30, val_every=300,
+        arch="E2VIDRecurrent",
+        base_channels=8,
+        norm=None,
+        data=SequenceConfig(hpf_inputs=(1.0, 10.0)),
+        scenes=SceneSetConfig(seq_windows=256),
+        train_scenes=48,
+        val_scenes=4,
+        iterations=1200,
+        batch=4,
+        chunk=16,
+        lr=1e-3,
+        warmup=30,
+        val_every=300,
     ),
     # round 6 (issue 4, the shipped clean network, weights/firenet_asyncevgs_clean.pt): the round-4 weights
     # fine-tuned on the clean clutter scenes only (the even seeds as in round 4, the odd ones simulated
@@ -151,20 +214,49 @@ PRESETS: dict[str, TrainConfig] = {
     # widen.py: it starts as the shipped clean network); does capacity help where data did not?
     "firenet-3d-clean-wide-cpu": replace(_FINE, base_channels=32),
     "smoke": TrainConfig(
-        train_sequences=4, val_sequences=2, data=SequenceConfig(width=32, height=32, num_windows=5), iterations=3, batch=2, val_every=2, warmup=1,
+        train_sequences=4,
+        val_sequences=2,
+        data=SequenceConfig(width=32, height=32, num_windows=5),
+        iterations=3,
+        batch=2,
+        val_every=2,
+        warmup=1,
         loss=LossConfig(burn_in=1),
     ),
     "smoke-hpf": TrainConfig(
-        train_sequences=4, val_sequences=2, data=SequenceConfig(width=32, height=32, num_windows=5, hpf_inputs=(1.0, 10.0)), iterations=2, batch=2,
-        val_every=2, warmup=1, loss=LossConfig(burn_in=1),
+        train_sequences=4,
+        val_sequences=2,
+        data=SequenceConfig(width=32, height=32, num_windows=5, hpf_inputs=(1.0, 10.0)),
+        iterations=2,
+        batch=2,
+        val_every=2,
+        warmup=1,
+        loss=LossConfig(burn_in=1),
     ),
     "smoke-skip": TrainConfig(
-        hpf_skip=True, train_sequences=4, val_sequences=2, batch=2, val_every=2, warmup=1, iterations=3, chunk=3, loss=LossConfig(burn_in=1),
+        hpf_skip=True,
+        train_sequences=4,
+        val_sequences=2,
+        batch=2,
+        val_every=2,
+        warmup=1,
+        iterations=3,
+        chunk=3,
+        loss=LossConfig(burn_in=1),
         data=SequenceConfig(width=32, height=32, num_windows=6, hpf_inputs=(1.0, 10.0), shake_px=(2.0, 5.0)),
-        init="smoke-hpf", init_modules=_TRUNK,
+        init="smoke-hpf",
+        init_modules=_TRUNK,
     ),
     "smoke-3d": TrainConfig(
-        data=SequenceConfig(hpf_inputs=(1.0, 10.0)), scenes=SceneSetConfig(width=24, height=16, duration_s=0.05, gt_hz=200.0, seq_windows=4, texture_size=32),
-        train_scenes=2, val_scenes=1, iterations=2, batch=2, chunk=2, warmup=1, val_every=2, loss=LossConfig(burn_in=1),
+        data=SequenceConfig(hpf_inputs=(1.0, 10.0)),
+        scenes=SceneSetConfig(width=24, height=16, duration_s=0.05, gt_hz=200.0, seq_windows=4, texture_size=32),
+        train_scenes=2,
+        val_scenes=1,
+        iterations=2,
+        batch=2,
+        chunk=2,
+        warmup=1,
+        val_every=2,
+        loss=LossConfig(burn_in=1),
     ),
 }

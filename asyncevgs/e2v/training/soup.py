@@ -37,7 +37,9 @@ SOUPS: dict[str, SoupRecipe] = {
     # round 6 (issue 4, the shipped clean network): from stage b, stage d (2000-step schedule at 1.5e-4
     # on 48 clean scenes, taken after 1000 steps) and stage c (4000-step schedule at 2e-4 on 96 clean
     # scenes, taken after 2000); the shorter run goes first
-    "firenet-3d-clean-cpu": SoupRecipe(init="firenet-3d-clean-b-cpu", members=(("firenet-3d-clean-d-cpu", 1000), ("firenet-3d-clean-c-cpu", 2000))),
+    "firenet-3d-clean-cpu": SoupRecipe(
+        init="firenet-3d-clean-b-cpu", members=(("firenet-3d-clean-d-cpu", 1000), ("firenet-3d-clean-c-cpu", 2000))
+    ),
     # for tests: two short runs from a smoke stage
     "smoke-soup": SoupRecipe(init="smoke-hpf", members=(("smoke-hpf", 1), ("smoke-hpf", None))),
 }
@@ -52,12 +54,20 @@ def check_recipe(recipe: SoupRecipe) -> None:
     if len(recipe.members) < 2:
         raise InputError(f"a soup needs at least two members, got {len(recipe.members)}")
     with torch.random.fork_rng():  # fresh models only to compare architectures; the caller's RNG state stays
-        shapes = {name: (m.arch, m.config_dict()) for name in (recipe.init, *(n for n, _ in recipe.members)) for m in [build(PRESETS[name])]}
+        shapes = {
+            name: (m.arch, m.config_dict())
+            for name in (recipe.init, *(n for n, _ in recipe.members))
+            for m in [build(PRESETS[name])]
+        }
     for name, _ in recipe.members:
         if PRESETS[name].init not in (None, recipe.init):  # it would silently start elsewhere than its preset says
-            raise InputError(f"soup member {name!r} starts from {PRESETS[name].init!r}, not from the soup's start {recipe.init!r}")
+            raise InputError(
+                f"soup member {name!r} starts from {PRESETS[name].init!r}, not from the soup's start {recipe.init!r}"
+            )
         if shapes[name] != shapes[recipe.init]:
-            raise InputError(f"soup member {name!r} has another architecture than the soup's start {recipe.init!r}: {shapes[name]} vs {shapes[recipe.init]}")
+            raise InputError(
+                f"soup member {name!r} has another architecture than the soup's start {recipe.init!r}: {shapes[name]} vs {shapes[recipe.init]}"
+            )
 
 
 def _sha256(path: Path) -> str:

@@ -55,7 +55,9 @@ def parse_stage_checkpoints(items: tuple[str, ...] | list[str], chain: list[str]
         if not sep or not name or not path:
             raise InputError(f"stage checkpoint {item!r}: expected NAME=PATH")
         if name not in chain:
-            raise InputError(f"stage checkpoint {item!r}: {name!r} is not a stage of this recipe (its stages: {', '.join(chain) or 'none'})")
+            raise InputError(
+                f"stage checkpoint {item!r}: {name!r} is not a stage of this recipe (its stages: {', '.join(chain) or 'none'})"
+            )
         if not Path(path).is_file():
             raise InputError("stage checkpoint file not found", path)
         out[name] = Path(path)
@@ -76,7 +78,9 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, stop_aft
     check_config(cfg, stop_after, scene_cache)  # before an init stage trains for hours
     init = None
     if cfg.init is not None or init_checkpoint is not None:
-        init = init_stage(cfg.init, out_dir, cfg.seed, cfg.threads, progress, scene_cache, init_checkpoint, stage_checkpoints, device=cfg.device)
+        init = init_stage(
+            cfg.init, out_dir, cfg.seed, cfg.threads, progress, scene_cache, init_checkpoint, stage_checkpoints, device=cfg.device
+        )
     return fit(cfg, out_dir, progress, stop_after, init, scene_cache)
 
 
@@ -91,9 +95,27 @@ def init_stage(name: str | None, out_dir: str | Path, seed: int, threads: int, p
     if init_checkpoint is None:
         t = time.time()
         if name in SOUPS:
-            train_soup(SOUPS[name], Path(out_dir) / "init", seed, threads, progress, scene_cache=scene_cache, stage_checkpoints=stage_checkpoints, device=device)
+            train_soup(
+                SOUPS[name],
+                Path(out_dir) / "init",
+                seed,
+                threads,
+                progress,
+                scene_cache=scene_cache,
+                stage_checkpoints=stage_checkpoints,
+                device=device,
+            )
         elif name in PRESETS:
-            train_preset(name, Path(out_dir) / "init", seed, threads, progress, scene_cache, stage_checkpoints=stage_checkpoints, device=device)
+            train_preset(
+                name,
+                Path(out_dir) / "init",
+                seed,
+                threads,
+                progress,
+                scene_cache,
+                stage_checkpoints=stage_checkpoints,
+                device=device,
+            )
         else:
             raise InputError(f"unknown init preset {name!r}")
         init_checkpoint = Path(out_dir) / "init" / "model.pt"
@@ -123,11 +145,23 @@ def train_soup(recipe: SoupRecipe, out_dir: str | Path, seed: int = 0, threads: 
     check_recipe(recipe)
     out_dir = Path(out_dir)
     t_start = time.time()
-    init_checkpoint, init_info = init_stage(recipe.init, out_dir, seed, threads, progress, scene_cache, init_checkpoint, stage_checkpoints, device=device)
+    init_checkpoint, init_info = init_stage(
+        recipe.init, out_dir, seed, threads, progress, scene_cache, init_checkpoint, stage_checkpoints, device=device
+    )
     members = []
     for i, (name, stop_after) in enumerate(recipe.members):
         print(f"[e2v train] soup member {i + 1}/{len(recipe.members)}: {name}" + (f", stopped after {stop_after} steps" if stop_after else ""),
               file=sys.stderr, flush=True)  # fmt: skip
-        log = train_preset(name, out_dir / f"member{i}", seed, threads, progress, scene_cache, device, stop_after=stop_after, init_checkpoint=init_checkpoint)
+        log = train_preset(
+            name,
+            out_dir / f"member{i}",
+            seed,
+            threads,
+            progress,
+            scene_cache,
+            device,
+            stop_after=stop_after,
+            init_checkpoint=init_checkpoint,
+        )
         members.append(member_entry(name, stop_after, out_dir / f"member{i}" / "model.pt", log))
     return average_members(recipe, members, out_dir, seed, threads, progress, scene_cache, init_info, t_start)

@@ -72,7 +72,9 @@ def widen_firenet(model: FireNet, channels: int, generator: torch.Generator | No
     return wide
 
 
-def widen_to(init: torch.nn.Module, model: torch.nn.Module, generator: torch.Generator, noise: float) -> tuple[torch.nn.Module, int | None]:
+def widen_to(
+    init: torch.nn.Module, model: torch.nn.Module, generator: torch.Generator, noise: float
+) -> tuple[torch.nn.Module, int | None]:
     """Init weights for ``model``: ``init`` widened to its width when both are FireNets and ``init`` is the
     narrower, else ``init`` itself. Returns (weights, the width widened from or None)."""
     if isinstance(init, FireNet) and isinstance(model, FireNet) and init.cfg.base_num_channels < model.cfg.base_num_channels:
