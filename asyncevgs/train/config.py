@@ -163,9 +163,11 @@ def _cpu_strategy(steps: int) -> StrategyConfig:
 
 
 # the cpu preset of ours: Stage 2 steps (one RGB view and one event-view pair each) and Stage 1's (deblurgs)
-# steps; sized for Stage 1 + Stage 2 <= 8 min on 2 cores at 320x180 (bench/quality.py). lsenerf keeps the
-# schedule of deblurgs, the baseline it extends (1500 steps on cpu, 10k on paper).
-CPU_STAGE2 = {"steps": 900, "stage1_steps": 400}
+# steps and width. G_ref's quality matters (room, bench/quality.py: a 400-step full-resolution Stage 1 gave ours
+# 20.21 dB, the 1500-step deblurgs baseline as G_ref 20.80, 1500 steps at 160 px 21.01), and a 160 px Stage 1
+# costs about a third of a 320 px one, so Stage 1 + Stage 2 stay near 8 min on 2 cores at 320x180. lsenerf
+# keeps the schedule of deblurgs, the baseline it extends (1500 steps on cpu, 10k on paper).
+CPU_STAGE2 = {"steps": 900, "stage1_steps": 1500, "stage1_max_width": 160}
 
 
 def _cpu(method: Method) -> TrainConfig:
@@ -176,7 +178,7 @@ def _cpu(method: Method) -> TrainConfig:
     steps, s2 = 1500, Stage2Config()
     if method.startswith("ours"):
         steps = CPU_STAGE2["steps"]
-        s2 = dataclasses.replace(s2, stage1_steps=CPU_STAGE2["stage1_steps"])
+        s2 = dataclasses.replace(s2, stage1_steps=CPU_STAGE2["stage1_steps"], stage1_max_width=CPU_STAGE2["stage1_max_width"])
     if is_event_method(method):  # gsplat's pose lr is for 30k steps: the same movement budget in fewer
         s2 = dataclasses.replace(s2, pose_lr=s2.pose_lr * 30_000 / steps)
     return _with_method(
