@@ -109,7 +109,9 @@ class Stage2Config:
     learn_contrast: bool = False  # optimise c (log-parametrised, Adam) instead of keeping it fixed
     contrast_lr: float = 1e-3  # Adam lr of log c when learnt
     pose_opt: bool = True  # refine every RGB and event view's pose (gsplat's 9-D delta)
-    pose_lr: float = 1e-5  # Adam lr of the pose deltas (gsplat simple_trainer, for 30k steps; cpu: x 30k / steps)
+    # Adam lr of the pose deltas (gsplat simple_trainer's). On room's cpu preset 3.3e-4 (scaled to 900 steps from
+    # 30k) cost 0.5 dB against no refinement and raised the RGB rotation error from 0.27 to 0.36 deg
+    pose_lr: float = 1e-5
     pose_reg: float = 1e-6  # Adam weight decay of the pose deltas (gsplat's pose_opt_reg)
     event_pairs_per_step: int = 1  # consecutive event-view pairs per step (2 event renders each, both get every term)
     reg_blur_sigma: float = 2.0  # g of L_reg-r: Gaussian blur sigma in training pixels (the paper leaves it open)
@@ -179,8 +181,6 @@ def _cpu(method: Method) -> TrainConfig:
     if method.startswith("ours"):
         steps = CPU_STAGE2["steps"]
         s2 = dataclasses.replace(s2, stage1_steps=CPU_STAGE2["stage1_steps"], stage1_max_width=CPU_STAGE2["stage1_max_width"])
-    if is_event_method(method):  # gsplat's pose lr is for 30k steps: the same movement budget in fewer
-        s2 = dataclasses.replace(s2, pose_lr=s2.pose_lr * 30_000 / steps)
     return _with_method(
         TrainConfig(
             method=method,
