@@ -131,9 +131,10 @@ def test_ray_local_gives_the_local_loops_results(bench: Path, scene: Path, tmp_p
     ray_report, local = json.loads((out / "report.json").read_text()), json.loads((bench / "report.json").read_text())
     for m in ("3dgs", "ours"):
         a, b = ray_report["runs"]["tiny"][m]["metrics"], local["runs"]["tiny"][m]["metrics"]
-        assert {k: a[k] for k in ("psnr", "ssim", "lpips", "steps", "num_gaussians")} == {
-            k: b[k] for k in ("psnr", "ssim", "lpips", "steps", "num_gaussians")
-        }
+        assert {k: a[k] for k in ("lpips", "steps", "num_gaussians")} == {k: b[k] for k in ("lpips", "steps", "num_gaussians")}
+        # the tasks run with the driver's thread counts; the metrics agree to float rounding (a worker's
+        # threads can still differ from the driver's, e.g. where numba's pool is smaller, and a sum's order with them)
+        assert a["psnr"] == pytest.approx(b["psnr"], abs=1e-3) and a["ssim"] == pytest.approx(b["ssim"], abs=1e-4)
     states = json.loads((out / "runs" / "tiny" / "ours" / "pipeline.json").read_text())["stages"]
     assert states["e2v"]["state"] == "reused" and states["poses"]["state"] == "reused"
     assert ray_report["tables"]["methods"] == local["tables"]["methods"]  # same rows, values and bold marks

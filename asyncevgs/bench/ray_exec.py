@@ -30,12 +30,38 @@ def execute_ray(address: str, plan: Plan, cpus_per_task: float = 1.0) -> tuple[l
             ray.init(address=address, log_to_driver=False, **kw)
         except (ConnectionError, ValueError, RuntimeError) as e:
             raise InputError(f"--ray {address}: cannot connect to a Ray cluster ({e})") from None
+    threads = _thread_counts()
     try:
-        prep_task = ray.remote(num_cpus=cpus_per_task)(prepare_scene)
-        job_task = ray.remote(num_cpus=cpus_per_task)(run_job)
+        prep_task = ray.remote(num_cpus=cpus_per_task)(_with_threads(prepare_scene, threads))
+        job_task = ray.remote(num_cpus=cpus_per_task)(_with_threads(run_job, threads))
         prep_refs = {p["scene"]: prep_task.remote(p) for p in plan.preps}
         job_refs = [job_task.remote(j, prep_refs[j["scene"]]) for j in plan.jobs]
         return ray.get(list(prep_refs.values())), ray.get(job_refs)
     finally:
         if owned:
             ray.shutdown()
+
+
+def _thread_counts() -> tuple[int, int]:
+    """(torch, numba) thread counts of this process: Ray workers start with OMP_NUM_THREADS=1, and a
+    different count changes the order of floating-point sums, so results would differ in the last digits."""
+    import numba
+    import torch
+
+    return torch.get_num_threads(), numba.get_num_threads()
+
+
+def _with_threads(fn, threads: tuple[int, int]):
+    """``fn`` run with the driver's thread counts (a picklable wrapper for a Ray task)."""
+    import functools
+
+    @functools.wraps(fn)
+    def run(*args, **kwargs):
+        import numba
+        import torch
+
+        torch.set_num_threads(threads[0])
+        numba.set_num_threads(min(threads[1], numba.config.NUMBA_NUM_THREADS))
+        return fn(*args, **kwargs)
+
+    return run
