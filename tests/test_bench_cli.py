@@ -132,12 +132,23 @@ def test_ray_local_gives_the_local_loops_results(bench: Path, scene: Path, tmp_p
     for m in ("3dgs", "ours"):
         a, b = ray_report["runs"]["tiny"][m]["metrics"], local["runs"]["tiny"][m]["metrics"]
         assert {k: a[k] for k in ("lpips", "steps", "num_gaussians")} == {k: b[k] for k in ("lpips", "steps", "num_gaussians")}
-        # the tasks run with the driver's thread counts; the metrics agree to float rounding (a worker's
-        # threads can still differ from the driver's, e.g. where numba's pool is smaller, and a sum's order with them)
+        # the tasks run with the driver's thread counts, yet the metrics differ in the last digits (9e-6 dB
+        # measured): they agree to float rounding
         assert a["psnr"] == pytest.approx(b["psnr"], abs=1e-3) and a["ssim"] == pytest.approx(b["ssim"], abs=1e-4)
     states = json.loads((out / "runs" / "tiny" / "ours" / "pipeline.json").read_text())["stages"]
     assert states["e2v"]["state"] == "reused" and states["poses"]["state"] == "reused"
-    assert ray_report["tables"]["methods"] == local["tables"]["methods"]  # same rows, values and bold marks
+    assert _approx_equal(ray_report["tables"]["methods"], local["tables"]["methods"])  # same rows, values, bold marks
+
+
+def _approx_equal(a, b) -> bool:
+    """Equal structures, floats to 1e-4 (a Ray worker's sums may round differently in the last digits)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_approx_equal(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_approx_equal(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float):
+        return abs(a - b) <= 1e-4
+    return a == b
 
 
 @pytest.mark.parametrize(
