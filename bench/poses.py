@@ -47,7 +47,8 @@ def ensure_scene(preset: str, noise: str, seed: int) -> Path:
     return out
 
 
-def e2v_frames(scene: Path, out: Path, n: int, method: str) -> tuple[Path, float]:
+def e2v_frames(scene: Path, out: Path, n: int, method: str, extra: tuple[str, ...] = ()) -> tuple[Path, float]:
+    """``e2v run`` frames of ``scene`` in ``out`` (kept when already there); ``extra``: more e2v run options."""
     t0 = time.perf_counter()
     if not (out / "frames.json").is_file():
         cmd = [
@@ -62,6 +63,7 @@ def e2v_frames(scene: Path, out: Path, n: int, method: str) -> tuple[Path, float
         ]
         if method == "hpf":
             cmd += ["--method", "hpf"]
+        cmd += list(extra)
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return out, time.perf_counter() - t0
 

@@ -121,8 +121,6 @@ def tuned_hpf_frames(scene: Path, work: Path, n: int) -> tuple[Path, float, dict
     """``e2v run --method hpf`` frames at the cutoff that scores best against the scene's GT event frames
     (mean SSIM at the nearest GT time, GT stretched and gamma-encoded as bench GT frames are; bench only:
     reads gt/); returns (folder, cutoff, {cutoff: mean SSIM})."""
-    import subprocess
-
     import numpy as np
     from PIL import Image
     from skimage.metrics import structural_similarity
@@ -133,23 +131,7 @@ def tuned_hpf_frames(scene: Path, work: Path, n: int) -> tuple[Path, float, dict
     gt_t = np.array([c["t_us"] for c in gt])
     scores = {}
     for f in HPF_CUTOFFS:
-        out = work / f"hpf_{f:g}hz"
-        if not (out / "frames.json").is_file():
-            cmd = [
-                str(Path(sys.executable).parent / "asyncevgs"),
-                "e2v",
-                "run",
-                str(scene),
-                "--out",
-                str(out),
-                "--num-frames",
-                str(n),
-                "--method",
-                "hpf",
-                "--hpf-cutoff-hz",
-                str(f),
-            ]
-            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        out, _ = e2v_frames(scene, work / f"hpf_{f:g}hz", n, "hpf", ("--hpf-cutoff-hz", str(f)))
         vals = []
         for fr in json.loads((out / "frames.json").read_text())["frames"]:
             g = gt[int(np.abs(gt_t - fr["t_us"]).argmin())]
