@@ -127,18 +127,24 @@ def _trim_log(path: Path, step: int) -> None:
         tmp.write_text("".join(ln + "\n" for ln in lines))
 
 
-def make_trainer(scene_dir: Path, poses_dir: Path, cfg: TrainConfig, cache_dir: Path, g_ref: dict[str, Any] | None = None):
-    """The trainer of ``cfg.method`` over a poses folder: :class:`Trainer` for 3dgs / deblurgs,
-    :class:`EventTrainer` (event views, their counts from the scene's event file) otherwise."""
+def make_trainer(
+    cfg: TrainConfig,
+    training: tuple[Views, np.ndarray, np.ndarray, list[dict]],
+    data: EventData | None,
+    cache_dir: Path,
+    g_ref: dict[str, Any] | None = None,
+):
+    """The trainer of ``cfg.method`` over loaded inputs (:func:`load_training_data`, and for the event
+    methods :func:`load_event_data`): :class:`Trainer` for 3dgs / deblurgs, :class:`EventTrainer` (event
+    views, their counts from the scene's event file) otherwise."""
     from asyncevgs.train.trainer import Trainer
 
-    views, xyz, rgb, frames = load_training_data(scene_dir, poses_dir, cfg)
-    if not is_event_method(cfg.method):
+    views, xyz, rgb, frames = training
+    if data is None:
         return Trainer(cfg, views, xyz, rgb), frames
     from asyncevgs.train.event_views import attach_counts
     from asyncevgs.train.stage2 import EventTrainer
 
-    data = load_event_data(scene_dir, poses_dir, cfg)
     attach_counts(data.views, data.event_file, data.width, data.height, cache_dir)
     trainer = EventTrainer(cfg, views, xyz, rgb, data.views, g_ref, data.contrast)
     return trainer, frames + data.frames
@@ -214,9 +220,8 @@ def train_run(
     if stage1 is not None and not has_stage1(cfg.method):
         raise InputError(f"--stage1 is for ours and its ablations, not {cfg.method}")
     # every input is checked before RUN is touched (and before a Stage 1 trains for minutes)
-    load_training_data(scene_dir, poses_dir, cfg)
-    if is_event_method(cfg.method):
-        load_event_data(scene_dir, poses_dir, cfg)
+    training = load_training_data(scene_dir, poses_dir, cfg)
+    events = load_event_data(scene_dir, poses_dir, cfg) if is_event_method(cfg.method) else None
     if stage1 is not None:
         check_stage1_source(Path(stage1), poses_dir, cfg)
     g_ref, extra = None, {}
@@ -231,7 +236,7 @@ def train_run(
     cache = Path(cache_dir) if cache_dir is not None else run / "cache"
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed % 2**32)
-    trainer, frames = make_trainer(scene_dir, poses_dir, cfg, cache, g_ref)
+    trainer, frames = make_trainer(cfg, training, events, cache, g_ref)
     prior_seconds = 0.0
     if resuming:
         state = ckpt.load(run / "checkpoint.pt")
