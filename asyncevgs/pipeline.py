@@ -39,6 +39,7 @@ from typing import Any, Literal
 
 import tyro
 
+from asyncevgs.e2v import schedule
 from asyncevgs.errors import InputError
 from asyncevgs.fileio import staged_folder, write_json
 from asyncevgs.scene import read_json
@@ -221,7 +222,8 @@ def run_pipeline(
     meta = scene_dir / "scene.json"
     h_rgb = tree_sha256(scene.rgb, scene_dir)
     h_meta = file_sha256(meta) if meta.is_file() else None
-    h_e2v = _hash("e2v", file_sha256(scene.events), h_meta, n_frames, cfg.e2v_method)
+    # the E2V schedule's defaults change the frames: a changed default reruns the stage
+    h_e2v = _hash("e2v", file_sha256(scene.events), h_meta, n_frames, cfg.e2v_method, schedule.defaults_key())
 
     def e2v() -> str:
         from asyncevgs.e2v.run import E2VRunConfig, run_e2v

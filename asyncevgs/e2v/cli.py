@@ -10,6 +10,7 @@ from typing import Annotated, Literal
 
 import tyro
 
+from asyncevgs.e2v.schedule import ENSEMBLE_WINDOWS, FAR_WINDOWS, FINE_WINDOWS, MERGE_FACTOR
 from asyncevgs.errors import InputError
 
 
@@ -21,15 +22,21 @@ class Run:
     out: Path  # output folder (PNG frames + frames.json); never the input folder
     method: Literal["learned", "hpf", "checkpoint"] = "learned"  # shipped network | high-pass filter | --checkpoint
     checkpoint: Path | None = None  # E2VID / FireNet checkpoint for --method checkpoint
-    network: Literal["auto", "general", "clean"] = (
-        "auto"  # --method learned: auto lets the noise gate pick per stream (clean network below a spread ratio of 2.0, else general); clean: only for noise-free (simulated) events
-    )
+    network: Literal["auto", "general", "clean"] = "auto"
+    """--method learned: auto lets the noise gate pick per stream (clean network below a spread ratio of 2.0, else general); clean: only for noise-free (simulated) events"""
     clean_flips: bool = True  # the clean network as a 4-way mirror ensemble (sharper, 4x its time); --no-clean-flips runs it once
     clean_fusion: float = 0.3  # largest share of a 0.5 Hz high-pass filter image blended into the clean network's frames (weighted by their agreement; sharper textures); 0: none
     num_frames: int | None = None  # frames to write (default: as many as RGB frames in a scene, else every window)
     times_us: tuple[int, ...] | None = None  # frames at these event-clock times (us, increasing) instead of windows' ends
     window_us: int | None = None  # fixed-duration windows instead of 0.35 W H events
     events_per_window: int | None = None  # count windows of this many events (default 0.35 W H)
+    fine_windows: int | None = FINE_WINDOWS
+    """windows the network sees as trained before each frame (the clean network's mirror ensemble runs on these only); None: every window (2-6x slower)"""
+    far_windows: Literal["merge", "filters"] = FAR_WINDOWS
+    """the other windows: merge: merged, --merge-factor at a time, into one network input; filters: only the network's input filters see them (fastest)"""
+    merge_factor: int = MERGE_FACTOR  # --far-windows merge: windows merged into one network input
+    ensemble_windows: int | None = ENSEMBLE_WINDOWS
+    """of the fine windows, the last ones the clean network's mirror ensemble runs on (None: all)"""
     width: int | None = None  # sensor size when neither the file nor scene.json says (must agree with them where they do)
     height: int | None = None
     preprocess: bool = True  # bilateral denoising + brightness balancing (the paper's)
@@ -47,7 +54,8 @@ class Run:
             E2VRunConfig(
                 method=self.method, checkpoint=self.checkpoint, network=self.network, clean_flips=self.clean_flips,
                 clean_fusion=FusionConfig(weight=self.clean_fusion), num_frames=self.num_frames, times_us=self.times_us, window_us=self.window_us,
-                events_per_window=self.events_per_window, width=self.width, height=self.height, preprocess=self.preprocess,
+                events_per_window=self.events_per_window, fine_windows=self.fine_windows, far_windows=self.far_windows,
+                merge_factor=self.merge_factor, ensemble_windows=self.ensemble_windows, width=self.width, height=self.height, preprocess=self.preprocess,
                 hpf_cutoff_hz=self.hpf_cutoff_hz, threads=self.threads,
             ),
         )  # fmt: skip
@@ -89,18 +97,15 @@ class Train:
     stop_after: int | None = None  # stop after this many steps of the schedule (same weights as the full run there)
     seed: int = 0  # data, initialisation and batch order
     threads: int = 1  # torch CPU threads and data-simulation processes
-    device: Literal["cpu", "cuda"] = (
-        "cpu"  # where the network trains (every stage of the recipe); cuda needs a GPU and a CUDA build of torch; only cpu runs repeat bit for bit
-    )
-    init_checkpoint: Path | None = (
-        None  # for presets with a first stage (a soup: its common start) start from this result of it instead of training it
-    )
+    device: Literal["cpu", "cuda"] = "cpu"
+    """where the network trains (every stage of the recipe); cuda needs a GPU and a CUDA build of torch; only cpu runs repeat bit for bit"""
+    init_checkpoint: Path | None = None
+    """for presets with a first stage (a soup: its common start) start from this result of it instead of training it"""
     # NAME=PATH [NAME=PATH ...]: use PATH as the result of stage NAME of the recipe's chain instead of training
     # it, e.g. firenet-3d-cpu=asyncevgs/e2v/weights/firenet_asyncevgs.pt (the shipped general network)
     stage_checkpoint: tuple[str, ...] = ()
-    scene_cache: Path | None = (
-        None  # presets on 3D-simulator scenes: keep the simulated scenes here and reuse them (one folder per scene and simulation setting)
-    )
+    scene_cache: Path | None = None
+    """presets on 3D-simulator scenes: keep the simulated scenes here and reuse them (one folder per scene and simulation setting)"""
 
     def run(self) -> int:
         from asyncevgs.e2v.training.presets import PRESETS

@@ -125,6 +125,14 @@ class UpsampleConvLayer(_NormAct):
         return self._finish(self.conv2d(F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)))
 
 
+def _zero_state(x: torch.Tensor, channels: int) -> torch.Tensor:
+    """A zero recurrent state [B, channels, H, W] in ``x``'s memory format (channels-last inputs keep
+    the whole step channels-last: ~1.3x faster convolutions on CPU, ``stream.NetworkReconstructor``)."""
+    z = x.new_zeros(x.shape[0], channels, *x.shape[2:])
+    cl = x.is_contiguous(memory_format=torch.channels_last) and not x.is_contiguous()
+    return z.contiguous(memory_format=torch.channels_last) if cl else z
+
+
 class ConvLSTM(nn.Module):
     """Convolutional LSTM; state (hidden, cell), each [B, hidden, H, W]. Gate order i, f, o, g as released."""
 
@@ -135,7 +143,7 @@ class ConvLSTM(nn.Module):
 
     def forward(self, x: torch.Tensor, prev: tuple[torch.Tensor, torch.Tensor] | None) -> tuple[torch.Tensor, torch.Tensor]:
         if prev is None:
-            z = x.new_zeros(x.shape[0], self.hidden_size, *x.shape[2:])
+            z = _zero_state(x, self.hidden_size)
             prev = (z, z)
         h, c = prev
         i, f, o, g = self.Gates(torch.cat([x, h], 1)).chunk(4, 1)
@@ -160,7 +168,7 @@ class ConvGRU(nn.Module):
 
     def forward(self, x: torch.Tensor, prev: torch.Tensor | None) -> torch.Tensor:
         if prev is None:
-            prev = x.new_zeros(x.shape[0], self.hidden_size, *x.shape[2:])
+            prev = _zero_state(x, self.hidden_size)
         stacked = torch.cat([x, prev], 1)
         update = torch.sigmoid(self.update_gate(stacked))
         reset = torch.sigmoid(self.reset_gate(stacked))

@@ -38,6 +38,13 @@ from asyncevgs.e2v.fusion import FusionConfig
 from asyncevgs.e2v.gate import GateConfig, GateResult, gate_stream
 from asyncevgs.e2v.hpf import HighPassFilter
 from asyncevgs.e2v.preprocess import PreprocessConfig, preprocess_frames
+from asyncevgs.e2v.schedule import (
+    ENSEMBLE_WINDOWS,
+    FAR_WINDOWS,
+    FINE_WINDOWS,
+    MERGE_FACTOR,
+    FarMode,
+)
 from asyncevgs.e2v.stream import (
     Chunks,
     FilterReconstructor,
@@ -46,6 +53,7 @@ from asyncevgs.e2v.stream import (
     check_times,
     reconstruct_stream,
     scan,
+    sparse_steps,
     time_plan,
     time_steps,
     window_steps,
@@ -77,6 +85,12 @@ class E2VRunConfig:
     times_us: tuple[int, ...] | None = None  # frames at these times instead (event clock, us, increasing; stream.time_steps)
     window_us: int | None = None  # duration windows of this length (else count windows)
     events_per_window: int | None = None  # count windows of this size (default 0.35 W H, smaller if needed for num_frames)
+    # windows the network sees as they are before each written frame (the clean network's mirror
+    # ensemble runs on these only); None: every window (stream.sparse_steps)
+    fine_windows: int | None = FINE_WINDOWS
+    far_windows: FarMode = FAR_WINDOWS  # windows farther from a frame: merge: merged; filters: only the input filters see them
+    merge_factor: int = MERGE_FACTOR  # far_windows "merge": windows merged into one network input
+    ensemble_windows: int | None = ENSEMBLE_WINDOWS  # with fine_windows: the last ones the mirror ensemble runs on (None: all)
     width: int | None = None  # sensor size, where neither the file nor scene.json states it (must agree where they do)
     height: int | None = None
     preprocess: bool = True  # bilateral + brightness balancing
@@ -154,7 +168,26 @@ def check_config(cfg: E2VRunConfig) -> None:
         if cfg.num_frames is not None or cfg.window_us is not None:
             raise InputError("--times-us sets the frames: give neither --num-frames nor --window-us with it")
         check_times(cfg.times_us)
+    if cfg.fine_windows is not None and cfg.fine_windows < 1:
+        raise InputError(f"--fine-windows must be >= 1 (or None: every window), got {cfg.fine_windows}")
+    if cfg.far_windows not in ("filters", "merge"):
+        raise InputError(f"unknown --far-windows {cfg.far_windows!r} (filters | merge)")
+    if cfg.merge_factor < 1:
+        raise InputError(f"--merge-factor must be >= 1, got {cfg.merge_factor}")
+    if cfg.ensemble_windows is not None and cfg.ensemble_windows < 0:
+        raise InputError(f"--ensemble-windows must be >= 0 (or None: every fine window), got {cfg.ensemble_windows}")
     cfg.clean_fusion.check()
+
+
+def _schedule_meta(cfg: E2VRunConfig, fine: int | None) -> dict[str, Any]:
+    """frames.json's record of the thinned schedule with ``fine`` windows (None where a field does not apply)."""
+    sparse = cfg.method != "hpf" and fine is not None
+    return {
+        "fine_windows": fine if sparse else None,
+        "far_windows": cfg.far_windows if sparse else None,
+        "merge_factor": cfg.merge_factor if sparse and cfg.far_windows == "merge" else None,
+        "ensemble_windows": cfg.ensemble_windows if sparse else None,
+    }
 
 
 @dataclass
@@ -221,6 +254,9 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
     else:
         keep = set(frame_schedule(n_windows, num_frames).tolist())
         steps = window_steps(chunks(), spec, W, H, keep, t_start=t_first)
+    fine = cfg.fine_windows
+    if cfg.method != "hpf":  # the filter is cheap and has no recurrent state to warm up
+        steps = sparse_steps(steps, fine, cfg.far_windows, cfg.merge_factor, cfg.ensemble_windows)
     meta: dict[str, Any] = {
         "method": cfg.method,
         "weights": _weights(cfg, which).name if cfg.method == "learned" else (str(cfg.checkpoint) if cfg.checkpoint else None),
@@ -234,6 +270,7 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
             "events_per_window": spec.events_per_window,
             "window_us": spec.window_us,
             "at_times": times is not None,
+            **_schedule_meta(cfg, fine),
         },
         "hpf": {"cutoff_hz": cfg.hpf_cutoff_hz, "contrast": hpf.contrast} if hpf is not None else None,
     }

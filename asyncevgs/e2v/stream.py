@@ -16,21 +16,30 @@ Two schedules:
   windows of the size it was trained on; the last window of an interval ends at ``t_k``. An interval
   without events feeds nothing and repeats the image (the filter decays to ``t_k``). It needs the
   interval counts of a first pass (:func:`scan`).
+
+Either schedule can be thinned by :func:`sparse_steps`: only the last ``fine_windows`` windows before
+each image reach the network as they are (and the clean network's mirror ensemble runs on those only);
+the windows farther from any image are merged (several to one network input) or reach the network's
+input filters only. The recurrent state then sees a few windows of the trained size before each image,
+while the input filters (``inputs.py``) still integrate every event.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any, NamedTuple, Protocol
+from typing import Any, Literal, NamedTuple, Protocol
 
 import numpy as np
 import torch
 
+from asyncevgs.e2v.ensemble import FlipEnsemble
 from asyncevgs.e2v.fusion import fuse
 from asyncevgs.e2v.hpf import HighPassFilter
 from asyncevgs.e2v.inputs import model_input_for
+from asyncevgs.e2v.schedule import FarMode
 from asyncevgs.e2v.voxel import WindowSpec, iter_windows
 from asyncevgs.errors import InputError
 from asyncevgs.events.base import Events
@@ -94,12 +103,20 @@ class Output:
     num_events: int  # events in [t0_us, t1_us)
 
 
+StepKind = Literal["fine", "coarse", "filters"]
+
+
 class Step(NamedTuple):
     """One step of a schedule: feed a window (or nothing), then read an image out (or not)."""
 
     events: Events | None  # the window fed to the reconstructor; None: nothing fed
     t_in: int  # time the window's input is read at (the end of its voxel grid's input filters)
     out: Output | None  # image read out after this step; None: none
+    # how a network takes it (sparse_steps): fine: the whole model (a mirror ensemble: all copies);
+    # coarse: a mirror ensemble's unflipped copy only (merged windows, or windows before the
+    # ensemble's); filters: only the network's input filters see the events
+    kind: StepKind = "fine"
+    windows: int = 1  # windows of the schedule this step holds (coarse: merged ones)
 
 
 def window_steps(
@@ -173,10 +190,57 @@ def time_steps(chunks: Iterable[Events], times: np.ndarray, counts: np.ndarray, 
         start = end
 
 
+def sparse_steps(steps: Iterable[Step], fine_windows: int | None, far: FarMode = "filters", merge_factor: int = 4,
+                 ensemble_windows: int | None = None) -> Iterator[Step]:  # fmt: skip
+    """A schedule thinned for speed: the last ``fine_windows`` windows before each image keep the
+    trained size; of these the last ``ensemble_windows`` (None: all) are "fine" steps, the others
+    "coarse" ones (a mirror ensemble's unflipped copy only). Farther windows become "coarse" steps of
+    up to ``merge_factor`` merged windows (``far="merge"``) or "filters" steps (``far="filters"``);
+    so do windows after the last image ("filters"). None: ``steps`` unchanged. Memory:
+    ``fine_windows + merge_factor`` windows of lookahead."""
+    if fine_windows is None:
+        yield from steps
+        return
+    if fine_windows < 1 or merge_factor < 1 or (ensemble_windows is not None and ensemble_windows < 0):
+        raise InputError(
+            f"fine_windows and merge_factor must be >= 1 and ensemble_windows >= 0, got {fine_windows}, {merge_factor}, {ensemble_windows}"
+        )
+    if far not in ("merge", "filters"):
+        raise InputError(f"unknown far-window mode {far!r} (merge | filters)")
+    group = merge_factor if far == "merge" else 1
+    n_ens = fine_windows if ensemble_windows is None else min(ensemble_windows, fine_windows)
+    pending: deque[Step] = deque()  # windows without an image after them, not yet passed on
+
+    def far_steps(n: int) -> Iterator[Step]:  # the n oldest pending windows, all far from an image
+        while n > 0:
+            part = [pending.popleft() for _ in range(min(group, n))]
+            n -= len(part)
+            if far == "filters":
+                yield part[0]._replace(kind="filters")
+            else:
+                ev = part[0].events if len(part) == 1 else Events.concatenate([p.events for p in part])
+                yield Step(ev, part[-1].t_in, None, "coarse", len(part))
+
+    for st in steps:
+        if st.out is None:
+            if st.events is not None:
+                pending.append(st)
+            if len(pending) >= fine_windows + group:  # the oldest group has fine_windows windows after it
+                yield from far_steps(group)
+            continue
+        own = st.events is not None  # the image's own window counts among the last ones
+        yield from far_steps(max(0, len(pending) - (fine_windows - own)))
+        while pending:  # the last windows before the image: the ensemble on the last n_ens of them
+            yield pending.popleft()._replace(kind="fine" if len(pending) < n_ens - own else "coarse")
+        yield st._replace(kind="fine" if n_ens > 0 or not own else "coarse")
+    while pending:  # after the last image: nothing reads them
+        yield pending.popleft()._replace(kind="filters")
+
+
 class Reconstructor(Protocol):
     """Turns windows into images: ``feed`` each window in stream order, ``read`` an image at a time."""
 
-    def feed(self, events: Events, t_in: int) -> None: ...
+    def feed(self, events: Events, t_in: int, kind: StepKind = "fine") -> None: ...
 
     def read(self, t_us: int) -> tuple[np.ndarray, np.ndarray | None]:
         """(image float32 [H, W], the network's own image before fusion or None)."""
@@ -187,20 +251,27 @@ class NetworkReconstructor:
     """A recurrent network (``(x, state) -> (pred [1, 1, H, W], state)``: FireNet, E2VID, FlipEnsemble)
     fed the input of each window (``inputs.model_input_for``), optionally with a filter image fused
     into what it reads out (``fusion.fuse``; the filter sees every window). Before the first window it
-    reads mid-gray (0.5). Images are the network's values, not clipped."""
+    reads mid-gray (0.5). Images are the network's values, not clipped. Steps of kind "coarse" run a
+    mirror ensemble's unflipped copy only (``FlipEnsemble.plain``); "filters" steps feed the events to
+    the input filters and the fused filter only."""
 
     def __init__(self, model: torch.nn.Module, width: int, height: int, t_init: int = 0,
                  fusion: HighPassFilter | None = None, fusion_weight: float = 0.0):  # fmt: skip
-        self.model = model.eval()
+        # channels-last weights, inputs and states: ~1.3x faster on CPU (oneDNN), equal to ~1e-7
+        self.model = model.eval().to(memory_format=torch.channels_last)
         self.mk = model_input_for(model, width, height, t_init)
         self.state: Any = None
         self.pred: torch.Tensor | None = None
         self.blank = np.full((height, width), 0.5, np.float32)
         self.fusion, self.fusion_weight = fusion, float(fusion_weight)
 
-    def feed(self, events: Events, t_in: int) -> None:
-        with torch.inference_mode():
-            self.pred, self.state = self.model(self.mk(events, t_in), self.state)
+    def feed(self, events: Events, t_in: int, kind: StepKind = "fine") -> None:
+        if kind == "filters":
+            self.mk.advance(events)
+        else:
+            run = self.model.plain if kind == "coarse" and isinstance(self.model, FlipEnsemble) else self.model
+            with torch.inference_mode():
+                self.pred, self.state = run(self.mk(events, t_in).contiguous(memory_format=torch.channels_last), self.state)
         if self.fusion is not None:
             self.fusion.update(events)  # every window, read out or not: the filter's state must follow the stream
 
@@ -217,7 +288,7 @@ class FilterReconstructor:
     def __init__(self, filt: HighPassFilter):
         self.filt = filt
 
-    def feed(self, events: Events, t_in: int) -> None:
+    def feed(self, events: Events, t_in: int, kind: StepKind = "fine") -> None:
         self.filt.update(events)
 
     def read(self, t_us: int) -> tuple[np.ndarray, np.ndarray | None]:
@@ -230,21 +301,22 @@ class Frame(NamedTuple):
     image: np.ndarray  # float32 [H, W], the reconstructor's values (not clipped)
     unfused: np.ndarray | None  # float32 [H, W]: the network's image before fusion (None without fusion)
     out: Output
-    window: int  # index of the last window fed before it (-1: none yet)
+    window: int  # index of the schedule's last window fed before it (-1: none yet)
 
 
 def reconstruct_stream(
     steps: Iterable[Step], recon: Reconstructor, on_window: Callable[[], None] | None = None
 ) -> Iterator[Frame]:
-    """Run ``recon`` over a schedule's steps; yield the images it asks for. ``on_window`` is called after
-    every window fed (progress)."""
+    """Run ``recon`` over a schedule's steps; yield the images it asks for. ``on_window`` is called
+    once per window of the schedule fed (progress; a merged step counts its windows)."""
     k = -1
     for st in steps:
         if st.events is not None:
-            recon.feed(st.events, st.t_in)
-            k += 1
+            recon.feed(st.events, st.t_in, st.kind)
+            k += st.windows
             if on_window is not None:
-                on_window()
+                for _ in range(st.windows):
+                    on_window()
         if st.out is not None:
             img, net = recon.read(st.out.t_us)
             yield Frame(img, net, st.out, k)

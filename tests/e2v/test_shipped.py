@@ -28,7 +28,8 @@ def test_shipped_weights_beat_raw_integration_under_noise() -> None:
 
 def test_shipped_clean_network_is_picked_for_and_sharper_on_a_clean_3d_scene(tmp_path) -> None:
     """A clean ``room`` scene (a preset neither network trained on, seed 7100, 64x36, 0.6 s), scored as
-    ``e2v run --method learned`` runs it (``evaluate.reconstruct_as_run``, streamed from the event file):
+    ``e2v run --method learned`` runs it over every window (``evaluate.reconstruct_as_run``, streamed from
+    the event file; and with the default thinned schedule):
     the gate picks the clean network, which (mirror ensemble, unblended) beats the general one and the
     1 Hz filter there; the blended 0.5 Hz filter (``fusion.py``, default weight) raises its score further."""
     from asyncevgs.cli import main
@@ -56,11 +57,14 @@ def test_shipped_clean_network_is_picked_for_and_sharper_on_a_clean_3d_scene(tmp
     ]
     assert main([*args, "--out", str(root), "--quiet"]) == 0
     s = load_scene_stream(root)
-    with open_events(s.events_path, s.width, s.height) as rd:
-        run = reconstruct_as_run(rd, s.width, s.height, s.times_us, s.threshold)
+    with open_events(s.events_path, s.width, s.height) as rd:  # every window (the model card's protocol)
+        run = reconstruct_as_run(rd, s.width, s.height, s.times_us, s.threshold, E2VRunConfig(fine_windows=None))
+    thin = reconstruct_as_run(s.events, s.width, s.height, s.times_us, s.threshold)  # e2v run's default schedule
     general = reconstruct_as_run(s.events, s.width, s.height, s.times_us, s.threshold, E2VRunConfig(network="general"))
     assert run.gate.choice == run.network == "clean" and run.meta["ensemble"] == "flips" and general.network == "general"
     ssim = {k: score(v, s.gt, 20)["ssim"] for k, v in (("run", run.images), ("clean", run.unfused), ("general", general.images))}
     hpf = score(reconstruct_hpf(s.events, s.width, s.height, s.times_us, 1.0, s.threshold), s.gt, 20)["ssim"]
     assert ssim["clean"] > ssim["general"] + 0.03 and ssim["clean"] > hpf + 0.02, (ssim, hpf)
     assert ssim["run"] > ssim["clean"] + 0.004, ssim
+    # the thinned default (stream.sparse_steps: 8 fine windows per frame here) stays within 0.003 of it
+    assert thin.meta["windows"]["fine_windows"] == 8 and abs(score(thin.images, s.gt, 20)["ssim"] - ssim["run"]) < 0.003
