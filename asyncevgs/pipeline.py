@@ -57,6 +57,7 @@ class PipelineConfig:
     pose_backend: str = "auto"  # asyncevgs poses --backend (auto: rig, falling back to colmap)
     event_frames: int = 0  # E2V frames to write (0: twice the scene's RGB frames)
     e2v_method: str = "learned"  # e2v run --method (learned or hpf)
+    e2v_fine_windows: int | None = schedule.FINE_WINDOWS  # e2v run --fine-windows (None: every window, slower)
     max_steps: int | None = None  # cap on the training steps (asyncevgs train --max-steps)
     seed: int = 0
 
@@ -223,13 +224,19 @@ def run_pipeline(
     h_rgb = tree_sha256(scene.rgb, scene_dir)
     h_meta = file_sha256(meta) if meta.is_file() else None
     # the E2V schedule's defaults change the frames: a changed default reruns the stage
-    h_e2v = _hash("e2v", file_sha256(scene.events), h_meta, n_frames, cfg.e2v_method, schedule.defaults_key())
+    h_e2v = _hash(
+        "e2v", file_sha256(scene.events), h_meta, n_frames, cfg.e2v_method, cfg.e2v_fine_windows, schedule.defaults_key()
+    )
 
     def e2v() -> str:
         from asyncevgs.e2v.run import E2VRunConfig, run_e2v
 
         with staged_folder(out / "e2v") as tmp:
-            r = run_e2v(scene_dir, tmp, E2VRunConfig(method=cfg.e2v_method, num_frames=n_frames, progress=progress))
+            r = run_e2v(
+                scene_dir,
+                tmp,
+                E2VRunConfig(method=cfg.e2v_method, num_frames=n_frames, fine_windows=cfg.e2v_fine_windows, progress=progress),
+            )
         return f"{r['num_frames']} frames ({r.get('network') or r['method']}), {r['seconds']:.0f} s"
 
     pipe.stage("e2v", h_e2v, lambda d: (d / "e2v" / "frames.json").is_file(), e2v, progress, sibling)
@@ -334,6 +341,9 @@ class Run:
     """E2V frames to reconstruct and use as event views (0: twice the RGB frames)."""
     e2v_method: Literal["learned", "hpf"] = "learned"
     """Events to frames: the shipped network (learned) or a high-pass filter (hpf)."""
+    e2v_fine_windows: int | None = schedule.FINE_WINDOWS
+    """Windows the E2V network sees as trained before each frame (see 'asyncevgs e2v run --help'); None:
+    every window (about 2x the E2V time; the demo scene's ours gave 21.05 dB that way against 20.44)."""
     max_steps: int | None = None
     """Cap on the training steps (a quicker, weaker run)."""
     seed: int = 0
@@ -350,6 +360,7 @@ class Run:
             pose_backend=self.pose_backend,
             event_frames=self.event_frames,
             e2v_method=self.e2v_method,
+            e2v_fine_windows=self.e2v_fine_windows,
             max_steps=self.max_steps,
             seed=self.seed,
         )

@@ -55,6 +55,12 @@ def test_run_skips_what_is_unchanged_and_reruns_downstream_of_a_change(scene_cop
     monkeypatch.setitem(C.PRESETS, "cpu", lambda m: C.dataclasses.replace(cpu(m), init_opacity=0.2))
     s = run_pipeline(scene_copy, out, PipelineConfig(method="deblurgs", pose_backend="gt", max_steps=6), progress=False)
     assert _states(s) == {"e2v": "skipped", "poses": "skipped", "train": "ran", "eval": "ran"}
+    # another E2V schedule (every window): e2v and everything after it rerun
+    s = run_pipeline(
+        scene_copy, out, PipelineConfig(method="deblurgs", pose_backend="gt", max_steps=6, e2v_fine_windows=None), progress=False
+    )
+    assert _states(s) == {"e2v": "ran", "poses": "ran", "train": "ran", "eval": "ran"}
+    assert json.loads((out / "e2v" / "frames.json").read_text())["windows"]["fine_windows"] is None
 
 
 def test_run_without_test_views_writes_splats_and_says_so(scene_copy: Path, tmp_path: Path) -> None:
