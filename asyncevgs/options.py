@@ -30,6 +30,10 @@ RULES: dict[str, tuple[float, bool, float | None]] = {
     "n_test": _POSITIVE,
     "window_us": _POSITIVE,
     "events_per_window": _POSITIVE,
+    "fine_windows": _POSITIVE,  # e2v run (None: every window)
+    "e2v_fine_windows": _POSITIVE,  # run
+    "merge_factor": _POSITIVE,
+    "ensemble_windows": _NON_NEGATIVE,  # 0: the mirror ensemble on no window
     "threads": _POSITIVE,
     "iterations": _POSITIVE,
     "stop_after": _POSITIVE,

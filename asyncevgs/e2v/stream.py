@@ -257,7 +257,8 @@ class NetworkReconstructor:
 
     def __init__(self, model: torch.nn.Module, width: int, height: int, t_init: int = 0,
                  fusion: HighPassFilter | None = None, fusion_weight: float = 0.0):  # fmt: skip
-        # channels-last weights, inputs and states: ~1.3x faster on CPU (oneDNN), equal to ~1e-7
+        # channels-last weights (converted in place: the caller's model too), inputs and states:
+        # ~1.2x faster on CPU (oneDNN), images equal to ~1e-7
         self.model = model.eval().to(memory_format=torch.channels_last)
         self.mk = model_input_for(model, width, height, t_init)
         self.state: Any = None

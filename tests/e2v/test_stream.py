@@ -39,6 +39,7 @@ def seq() -> tuple[Events, np.ndarray]:
 
 def _reference_learned(model: torch.nn.Module, events: Events, times: np.ndarray, per: int) -> np.ndarray:
     """The evaluation's loop as it was before the streamed path (in memory, cut by index)."""
+    model = model.to(memory_format=torch.channels_last)  # as the reconstructor runs it (equal to ~1e-7 otherwise)
     mk = model_input_for(model, W, H, int(events.t[0]))
     out = np.zeros((len(times), H, W), np.float32)
     state, img, start = None, np.full((H, W), 0.5, np.float32), 0
@@ -49,9 +50,8 @@ def _reference_learned(model: torch.nn.Module, events: Events, times: np.ndarray
             for a, b in zip(edges[:-1], edges[1:]):
                 if b > a:
                     with torch.no_grad():
-                        pred, state = model(
-                            mk(events[int(a) : int(b)], int(times[k]) if b == end else int(events.t[int(b) - 1])), state
-                        )
+                        x = mk(events[int(a) : int(b)], int(times[k]) if b == end else int(events.t[int(b) - 1]))
+                        pred, state = model(x.contiguous(memory_format=torch.channels_last), state)
                     img = pred[0, 0].numpy()
         out[k] = img
         start = int(end)
