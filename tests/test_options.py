@@ -109,3 +109,28 @@ def test_check_options_walks_nested_dataclasses_and_skips_unset_options():
     check_options(Simulate())  # the defaults (None for width, height, duration, n_test) pass
     with pytest.raises(InputError, match="--estimate.rgb-neighbours must be a positive integer, got -1"):
         check_options(Poses(scene="s", out="o", estimate=EstimateConfig(rgb_neighbours=-1)))
+
+
+def _all_fields(cls: type, prefix: str = "") -> list[tuple[type, str, str]]:
+    """(class, field name, dotted option name) of every option of a command, nested dataclasses included."""
+    out = []
+    for f in dataclasses.fields(cls):
+        if f.default_factory is not dataclasses.MISSING and dataclasses.is_dataclass(f.default_factory()):
+            out += _all_fields(type(f.default_factory()), f"{prefix}{f.name}.")
+            continue
+        out.append((cls, f.name, prefix + f.name))
+    return out
+
+
+def test_every_option_of_every_command_has_help_text():
+    """tyro reads a field's help from its comment or docstring; ``x: T = (\\n value  # comment\\n)``, the shape
+    ``ruff format`` gives a long trailing comment, loses it (``e2v run --network`` had no help that way)."""
+    from tyro._docstrings import get_field_docstring
+
+    missing = sorted(
+        f"{c.__module__}.{c.__name__}.{name}"
+        for cmd in _command_classes()
+        for c, field, name in _all_fields(cmd)
+        if not (get_field_docstring(c, field, ()) or "").strip()
+    )
+    assert not missing, f"options without help text: {missing}"

@@ -38,7 +38,7 @@ class Run:
     ensemble_windows: int | None = ENSEMBLE_WINDOWS
     """of the fine windows, the last ones the clean network's mirror ensemble runs on (None: all)"""
     width: int | None = None  # sensor size when neither the file nor scene.json says (must agree with them where they do)
-    height: int | None = None
+    height: int | None = None  # sensor height (with --width)
     preprocess: bool = True  # bilateral denoising + brightness balancing (the paper's)
     hpf_cutoff_hz: float = 5.0  # hpf method: cutoff frequency in Hz (alpha = 2 pi f rad/s)
     threads: int = 2  # torch CPU threads
@@ -92,7 +92,8 @@ class Train:
         "smoke-skip",
         "smoke-3d",
         "smoke-soup",
-    ] = "firenet-3d-cpu"  # recipe: firenet-3d-cpu the shipped general network's, firenet-3d-clean-cpu (a soup: stages a-d and their average) the clean network's (asyncevgs/e2v/weights/MODEL_CARD.md)
+    ] = "firenet-3d-cpu"
+    """recipe: firenet-3d-cpu the shipped general network's, firenet-3d-clean-cpu (a soup: stages a-d and their average) the clean network's (asyncevgs/e2v/weights/MODEL_CARD.md)"""
     iterations: int | None = None  # override the preset's optimiser steps (changes the schedule)
     stop_after: int | None = None  # stop after this many steps of the schedule (same weights as the full run there)
     seed: int = 0  # data, initialisation and batch order

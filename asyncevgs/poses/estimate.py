@@ -77,9 +77,8 @@ class EstimateConfig:
     refine_rgb: bool = True  # stage 4: PnP refinement of the rig-placed RGB frames
     cubic_trajectory: bool = True  # the event trajectory between frames: cubic splines (else slerp + linear)
     link_rgb_sfm: bool = False  # no RGB frame matches an event frame: RGB-only SfM linked by the rig (off: see README)
-    keep_pnp: bool = (
-        False  # stage 4: keep an RGB frame's PnP pose where it agrees with the rig model (measured worse: see README)
-    )
+    keep_pnp: bool = False
+    """stage 4: keep an RGB frame's PnP pose where it agrees with the rig model (measured worse: see README)"""
     guided_max_error_px: float = 6.0  # stage 4: guided matching around the predicted epipolar lines (0: off)
     max_features: int = 4096  # SIFT features per image
     n_sampled: int = 20_000  # points sampled in the common view when triangulation finds too few

@@ -27,9 +27,8 @@ class Simulate:
     fps: float = 15.0  # RGB frame rate of the sweep
     contrast: float = 0.2  # mean event contrast threshold C (log units)
     n_test: int | None = None  # sharp test views (default 8; tiny 2)
-    flow_px: float = (
-        0.5  # event sub-frame spacing: max image motion per sample, event pixels (smaller = more honest crossing times, slower)
-    )
+    flow_px: float = 0.5
+    """event sub-frame spacing: max image motion per sample, event pixels (smaller = more honest crossing times, slower)"""
     refine: float = 0.5  # per-pixel refinement: re-sample a pixel between sub-frames while its log intensity changes by more than this x C (0 = off)
     overwrite: bool = False  # replace a non-empty output folder
     quiet: bool = False  # no progress bars
