@@ -223,20 +223,15 @@ def run_pipeline(
     meta = scene_dir / "scene.json"
     h_rgb = tree_sha256(scene.rgb, scene_dir)
     h_meta = file_sha256(meta) if meta.is_file() else None
-    # the E2V schedule's defaults change the frames: a changed default reruns the stage
-    h_e2v = _hash(
-        "e2v", file_sha256(scene.events), h_meta, n_frames, cfg.e2v_method, cfg.e2v_fine_windows, schedule.defaults_key()
-    )
+    from asyncevgs.e2v.run import E2VRunConfig, run_e2v
+
+    ecfg = E2VRunConfig(method=cfg.e2v_method, num_frames=n_frames, fine_windows=cfg.e2v_fine_windows, progress=progress)
+    # the resolved config, as for training: a changed E2V default (its schedule, say) reruns the stage
+    h_e2v = _hash("e2v", file_sha256(scene.events), h_meta, ecfg.to_json())
 
     def e2v() -> str:
-        from asyncevgs.e2v.run import E2VRunConfig, run_e2v
-
         with staged_folder(out / "e2v") as tmp:
-            r = run_e2v(
-                scene_dir,
-                tmp,
-                E2VRunConfig(method=cfg.e2v_method, num_frames=n_frames, fine_windows=cfg.e2v_fine_windows, progress=progress),
-            )
+            r = run_e2v(scene_dir, tmp, ecfg)
         return f"{r['num_frames']} frames ({r.get('network') or r['method']}), {r['seconds']:.0f} s"
 
     pipe.stage("e2v", h_e2v, lambda d: (d / "e2v" / "frames.json").is_file(), e2v, progress, sibling)

@@ -36,9 +36,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
-from asyncevgs.e2v.evaluate import reconstruct_as_run, score  # noqa: E402
+from asyncevgs.e2v.evaluate import score  # noqa: E402
 from asyncevgs.e2v.run import E2VRunConfig  # noqa: E402
-from asyncevgs.events import open_events  # noqa: E402
 from asyncevgs.fileio import write_json  # noqa: E402
 from asyncevgs.sysinfo import cpu_isa  # noqa: E402
 
@@ -59,25 +58,22 @@ CONFIGS: dict[str, dict] = {
 
 def run_scene(root: Path, configs: list[str], everys: list[int]) -> list[dict]:
     """Rows (config, every, ssim, seconds, ...) of one scene folder with GT event frames."""
-    from asyncevgs.e2v.training.data3d import load_scene_stream
+    from e2v import _load_scene, learned_as_run  # bench/e2v.py: e2v run at a stream's GT times, from its file
 
-    s = load_scene_stream(root)
-    n_per = int(round(0.35 * s.width * s.height))
+    s = _load_scene(root)
     rows = []
     for every in everys:
-        sel = np.arange(0, len(s.times_us), every)
-        times, gt = s.times_us[sel], s.gt[sel]
-        skip = int(np.searchsorted(times - s.times_us[0], 200_000))  # the first 0.2 s (bench/e2v.py's scene_skip_s)
+        sel = np.arange(0, len(s["times"]), every)
+        sub = {**s, "times": s["times"][sel], "gt": s["gt"][sel]}
+        skip = int(np.searchsorted(sub["times"] - s["times"][0], 200_000))  # the first 0.2 s (bench/e2v.py's scene_skip_s)
         for name in configs:
-            cfg = dataclasses.replace(E2VRunConfig(events_per_window=n_per, progress=False), **CONFIGS[name])
-            with open_events(s.events_path, s.width, s.height) as rd:
-                r = reconstruct_as_run(rd, s.width, s.height, times, s.threshold, cfg)
-            sc = score(r.images, gt, skip)
+            r = learned_as_run(sub, dataclasses.replace(E2VRunConfig(progress=False), **CONFIGS[name]))
+            sc = score(r.images, sub["gt"], skip)
             w = r.meta["windows"]
-            row = {"scene": root.name, "events": int(len(s.events)), "size": f"{s.width}x{s.height}", "every": every,
-                   "frames": int(len(times)), "config": name, "fine_windows": w["fine_windows"], "far_windows": w["far_windows"],
-                   "merge_factor": w["merge_factor"], "ensemble_windows": w["ensemble_windows"], "network": r.network, "ssim": sc["ssim"], "mse": sc["mse"],
-                   "seconds": r.seconds, "windows": r.windows}  # fmt: skip
+            row = {"scene": root.name, "events": int(len(s["events"])), "size": f"{s['width']}x{s['height']}", "every": every,
+                   "frames": int(len(sel)), "config": name, "fine_windows": w["fine_windows"], "far_windows": w["far_windows"],
+                   "merge_factor": w["merge_factor"], "ensemble_windows": w["ensemble_windows"], "network": r.network,
+                   "ssim": sc["ssim"], "mse": sc["mse"], "seconds": r.seconds, "windows": r.windows}  # fmt: skip
             rows.append(row)
             print(
                 f"  {root.name:24s} every {every}  {name:11s} SSIM {sc['ssim']:.4f}  {r.seconds:7.1f} s  ({r.network})",

@@ -46,9 +46,9 @@ def ensure_scene(preset: str, noise: str, seed: int) -> Path:
 
 def e2v_frames(scene: Path, out: Path, n: int, method: str, extra: tuple[str, ...] = ()) -> tuple[Path, float]:
     """``e2v run`` frames of ``scene`` in ``out``; kept when already there from the same command, the same
-    E2V schedule defaults and the same event file (``bench_key.json``), else made again (a stale cache
+    E2V defaults (``E2VRunConfig.to_json``) and the same event file (``bench_key.json``), else made again (a stale cache
     once kept frames of an older schedule); ``extra``: more e2v run options."""
-    from asyncevgs.e2v import schedule
+    from asyncevgs.e2v.run import E2VRunConfig
     from asyncevgs.fileio import write_json
     from asyncevgs.scene import load_scene
 
@@ -56,7 +56,7 @@ def e2v_frames(scene: Path, out: Path, n: int, method: str, extra: tuple[str, ..
     opts = ["--num-frames", str(n), *(["--method", "hpf"] if method == "hpf" else []), *extra]
     ev = load_scene(scene).events
     key = {"options": opts, "events": [ev.name, ev.stat().st_size, ev.stat().st_mtime_ns],
-           "schedule": schedule.defaults_key()}  # fmt: skip
+           "defaults": E2VRunConfig().to_json()}  # fmt: skip
     stamp = out / "bench_key.json"
     if not (out / "frames.json").is_file() or not stamp.is_file() or json.loads(stamp.read_text()) != key:
         cmd = [str(Path(sys.executable).parent / "asyncevgs"), "e2v", "run", str(scene), "--out", str(out), *opts]

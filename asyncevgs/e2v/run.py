@@ -2,8 +2,10 @@
 
 Events are streamed window by window (memory: one window of events plus the written frames) through
 ``stream.py``'s loop, the one ``evaluate`` scores (:func:`stream_e2v` sets it up; ``run_e2v`` adds
-reading and writing). The recurrent network (or the high-pass filter) sees every window so its state
-stays right; only the windows picked by ``voxel.frame_schedule`` are written. ``frames.json``::
+reading and writing). The high-pass filter sees every window; the recurrent network sees the last
+``fine_windows`` windows before each written frame as they are and the others merged or through its
+input filters only (``stream.sparse_steps``; ``fine_windows`` None: every window). Only the windows
+picked by ``voxel.frame_schedule`` are written. ``frames.json``::
 
     {"method": "learned", "width": W, "height": H, "size_source": "file", "preprocess": {...}, "frames": [
         {"file": "frame_00000.png", "t_us": t1, "t0_us": t0, "t1_us": t1, "window": k, "num_events": n}, ...]}
@@ -21,6 +23,7 @@ and ``window`` the last window fed before it. ``width``/``height`` are the senso
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import sys
 import time
@@ -99,6 +102,12 @@ class E2VRunConfig:
     hpf_contrast: float | None = None  # hpf per-event log step; None: the scene's threshold, else 0.2
     threads: int = 2  # torch CPU threads
     progress: bool = True  # tqdm bar on stderr
+
+    def to_json(self) -> str:
+        """The options that decide the frames, as JSON (for caches keyed on what the stage computes):
+        all but ``threads`` and ``progress`` (how it runs, not what it writes)."""
+        d = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("threads", "progress")}
+        return json.dumps(d, sort_keys=True, default=str)
 
 
 def _resolve_input(inp: Path, cfg: E2VRunConfig) -> tuple[Path, SensorSize, int | None, float | None]:
@@ -179,11 +188,11 @@ def check_config(cfg: E2VRunConfig) -> None:
     cfg.clean_fusion.check()
 
 
-def _schedule_meta(cfg: E2VRunConfig, fine: int | None) -> dict[str, Any]:
-    """frames.json's record of the thinned schedule with ``fine`` windows (None where a field does not apply)."""
-    sparse = cfg.method != "hpf" and fine is not None
+def _schedule_meta(cfg: E2VRunConfig) -> dict[str, Any]:
+    """frames.json's record of the thinned schedule (None where a field does not apply)."""
+    sparse = cfg.method != "hpf" and cfg.fine_windows is not None
     return {
-        "fine_windows": fine if sparse else None,
+        "fine_windows": cfg.fine_windows if sparse else None,
         "far_windows": cfg.far_windows if sparse else None,
         "merge_factor": cfg.merge_factor if sparse and cfg.far_windows == "merge" else None,
         "ensemble_windows": cfg.ensemble_windows if sparse else None,
@@ -254,9 +263,8 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
     else:
         keep = set(frame_schedule(n_windows, num_frames).tolist())
         steps = window_steps(chunks(), spec, W, H, keep, t_start=t_first)
-    fine = cfg.fine_windows
     if cfg.method != "hpf":  # the filter is cheap and has no recurrent state to warm up
-        steps = sparse_steps(steps, fine, cfg.far_windows, cfg.merge_factor, cfg.ensemble_windows)
+        steps = sparse_steps(steps, cfg.fine_windows, cfg.far_windows, cfg.merge_factor, cfg.ensemble_windows)
     meta: dict[str, Any] = {
         "method": cfg.method,
         "weights": _weights(cfg, which).name if cfg.method == "learned" else (str(cfg.checkpoint) if cfg.checkpoint else None),
@@ -270,7 +278,7 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
             "events_per_window": spec.events_per_window,
             "window_us": spec.window_us,
             "at_times": times is not None,
-            **_schedule_meta(cfg, fine),
+            **_schedule_meta(cfg),
         },
         "hpf": {"cutoff_hz": cfg.hpf_cutoff_hz, "contrast": hpf.contrast} if hpf is not None else None,
     }

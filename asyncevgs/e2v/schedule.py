@@ -1,6 +1,6 @@
 """Defaults of the E2V stage's thinned schedule (``stream.sparse_steps``), in one place for the
-library (``run.E2VRunConfig``), the CLI (``asyncevgs e2v run``) and the caches keyed on them
-(pipeline, benches), without importing torch.
+library (``run.E2VRunConfig``), the CLI (``asyncevgs e2v run``) and the pipeline's option,
+without importing torch.
 
 The recurrent network is fed as trained only the last ``FINE_WINDOWS`` windows before each written
 frame; the windows farther from a frame are merged ``MERGE_FACTOR`` at a time into one network input
@@ -21,8 +21,3 @@ FINE_WINDOWS: int | None = 8  # None: every window, as trained (2-6x the time)
 FAR_WINDOWS: FarMode = "merge"
 MERGE_FACTOR: int = 16
 ENSEMBLE_WINDOWS: int | None = None  # of the fine windows, the last ones the mirror ensemble runs on (None: all)
-
-
-def defaults_key() -> list:
-    """Every default above, for caches keyed on what the stage would compute (pipeline, benches)."""
-    return [FINE_WINDOWS, FAR_WINDOWS, MERGE_FACTOR, ENSEMBLE_WINDOWS]

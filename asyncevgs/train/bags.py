@@ -201,13 +201,6 @@ def downscale_target(images: Tensor, factor: int) -> Tensor:
     return F.avg_pool2d(images.permute(0, 3, 1, 2), factor).permute(0, 2, 3, 1).contiguous()
 
 
-def downscale_K(K: Tensor, factor: int) -> Tensor:
-    """Intrinsics [3, 3] of a render ``factor`` times smaller (pixel centres at +0.5: ``diag(1/f, 1/f, 1) K``)."""
-    K = K.clone()
-    K[:2] /= factor
-    return K
-
-
 def blurred_prediction(bpn: BlurProposalNet, sharp: Tensor, depth: Tensor | None, view: int, scale: int) -> tuple[Tensor, Tensor]:
     """(BAGS' blurred prediction [1, H, W, 3], the mask [1, H, W, 1]) of the sharp render [1, H, W, 3]
     (channels-last, as renders are) and its depth [1, H, W, 1] or None."""

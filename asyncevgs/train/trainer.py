@@ -20,10 +20,10 @@ from torch import Tensor
 from asyncevgs.losses.blur import blur_loss, photometric_loss
 from asyncevgs.render import DefaultStrategyFixed
 from asyncevgs.train import gaussians as G
-from asyncevgs.train.bags import BlurProposalNet, blurred_prediction, check_scales_fit, downscale_K, downscale_target, scale_at
+from asyncevgs.train.bags import BlurProposalNet, blurred_prediction, check_scales_fit, downscale_target, scale_at
 from asyncevgs.train.config import TrainConfig
 from asyncevgs.train.deblur import DeblurMLP, sub_frame_gaussians
-from asyncevgs.train.views import Views
+from asyncevgs.train.views import Views, scale_K
 
 
 def view_order(seed: int, step: int, n_views: int) -> int:
@@ -159,7 +159,8 @@ class Trainer:
         H, W = target.shape[1:3]
         warm = self.step < b.warmup_steps
         mode = "RGB+ED" if b.use_depth and not warm else "RGB"
-        out, info = self.render(self.rgb_viewmat(idx), downscale_K(v.Ks[idx], f), W, H, sh_degree, render_mode=mode)
+        K = torch.from_numpy(scale_K(v.Ks[idx].numpy(), f)).to(v.Ks.dtype)
+        out, info = self.render(self.rgb_viewmat(idx), K, W, H, sh_degree, render_mode=mode)
         sharp, depth = out[..., :3], (out[..., 3:] if mode == "RGB+ED" else None)
         if warm:
             loss = photometric_loss(sharp, target, self.cfg.ssim_lambda)
