@@ -31,7 +31,7 @@ class Train:
     The event methods need event views in the poses folder ('asyncevgs poses --frames E2V_DIR') and
     read the scene's event file for the event counts (cached in RUN/cache/).
     Presets: cpu (up to 320 px wide, at most 20k Gaussians; 3dgs / bags / deblurgs 1500 steps, 3dgs and
-    deblurgs about 2.5 / 8.5 min on a 320x180, 30-frame scene on 2 cores; lsenerf / ours: see README) and paper (Stage 1 10k,
+    deblurgs about 40 s / 2.5 min on a 320x180, 30-frame scene on 2 cores (AVX-512); lsenerf / ours: see README) and paper (Stage 1 10k,
     Stage 2 30k steps, full resolution, CUDA). Kill-safe: checkpoints every 250 steps (cpu) and on
     Ctrl-C / SIGTERM; --resume goes on.
     """

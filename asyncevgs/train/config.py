@@ -208,9 +208,9 @@ CPU_STAGE2 = {"steps": 900, "stage1_steps": 1500, "stage1_max_width": 160}
 
 def _cpu(method: Method) -> TrainConfig:
     # 320x180 (full resolution of the simulator's scenes), a cap of 20k Gaussians and 1500 steps for 3dgs and
-    # deblurgs (the same schedule, so that they differ only in the deblur MLP). On 2 cores (AVX-512) 3dgs
-    # takes about 2.5 min on room, deblurgs (5 renders a step) about 8.5: over the 4 min goal,
-    # see bench/train.py. 3000 steps with a 30k cap scored 19.67 dB on room for 3dgs, 1500 / 20k 19.72.
+    # deblurgs (the same schedule, so that they differ only in the deblur MLP). On 2 cores (AVX-512, quiet machine)
+    # 3dgs takes about 40 s on room, deblurgs (5 renders a step) about 2.4 min (the goal: 4 min), see
+    # bench/train.py. 3000 steps with a 30k cap scored 19.67 dB on room for 3dgs, 1500 / 20k 19.72.
     steps, s2 = 1500, Stage2Config()
     if method.startswith("ours"):
         steps = CPU_STAGE2["steps"]
