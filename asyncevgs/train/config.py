@@ -200,10 +200,13 @@ def _cpu_strategy(steps: int) -> StrategyConfig:
 
 # the cpu preset of ours: Stage 2 steps (one RGB view and one event-view pair each) and Stage 1's (deblurgs)
 # steps and width. G_ref's quality matters (room, bench/quality.py: a 400-step full-resolution Stage 1 gave ours
-# 20.21 dB, the 1500-step deblurgs baseline as G_ref 20.80, 1500 steps at 160 px 21.01), and a 160 px Stage 1
-# costs about a third of a 320 px one, so Stage 1 + Stage 2 stay near 8 min on 2 cores at 320x180. lsenerf
-# keeps the schedule of deblurgs, the baseline it extends (1500 steps on cpu, 10k on paper).
-CPU_STAGE2 = {"steps": 900, "stage1_steps": 1500, "stage1_max_width": 160}
+# 20.21 dB, the 1500-step deblurgs baseline as G_ref 20.80, 1500 steps at 160 px 21.01). Stage 2's length matters
+# more (session 17, room, same G_ref: 900 steps 21.28 dB, 1500 steps 22.27, 1800 steps 22.03; deblurgs itself
+# fell from 21.38 to 20.45 at 3000 steps, so the gain is not the step count alone). On a quiet 2-core AVX-512
+# machine Stage 1 takes ~140 s (its step is bound by the Gaussian count, not the pixels: 93 ms at 160 px as at
+# 320) and a Stage 2 step ~165 ms, so 1500 + 1500 steps stay within the issue's 8 min at 320x180. lsenerf keeps
+# the schedule of deblurgs, the baseline it extends (1500 steps on cpu, 10k on paper).
+CPU_STAGE2 = {"steps": 1500, "stage1_steps": 1500, "stage1_max_width": 160}
 
 
 def _cpu(method: Method) -> TrainConfig:
