@@ -32,8 +32,11 @@ def execute_ray(address: str, plan: Plan, cpus_per_task: float = 1.0) -> tuple[l
             raise InputError(f"--ray {address}: cannot connect to a Ray cluster ({e})") from None
     threads = _thread_counts()
     try:
-        prep_task = ray.remote(num_cpus=cpus_per_task)(_with_threads(prepare_scene, threads))
-        job_task = ray.remote(num_cpus=cpus_per_task)(_with_threads(run_job, threads))
+        # Ray starts workers with OMP_NUM_THREADS=1; the driver's OpenMP count instead (numba's omp layer and
+        # torch read it when they start their pools)
+        opts: dict[str, Any] = {"num_cpus": cpus_per_task, "runtime_env": {"env_vars": {"OMP_NUM_THREADS": str(max(threads))}}}
+        prep_task = ray.remote(**opts)(_with_threads(prepare_scene, threads))
+        job_task = ray.remote(**opts)(_with_threads(run_job, threads))
         prep_refs = {p["scene"]: prep_task.remote(p) for p in plan.preps}
         job_refs = [job_task.remote(j, prep_refs[j["scene"]]) for j in plan.jobs]
         return ray.get(list(prep_refs.values())), ray.get(job_refs)
