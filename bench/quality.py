@@ -75,9 +75,9 @@ def train_and_eval(scene: Path, poses: Path, run: Path, method: str, args, stage
 
     cfg = dataclasses.replace(preset("cpu", method), seed=args.seed, threads=args.threads)
     marker = run / "bench.json"  # what this run folder was trained with
-    # the resolved config too: a changed preset retrains
-    want = {"method": method, "max_steps": args.max_steps, "seed": args.seed, "stage1": str(stage1) if stage1 else None}
-    want = json.loads(json.dumps({**want, "config": cfg.to_json()}))  # tuples as JSON lists, to compare
+    # the resolved config (method and seed included): a changed preset retrains; JSON round trip: tuples as lists
+    want = {"config": cfg.to_json(), "max_steps": args.max_steps, "stage1": str(stage1) if stage1 else None}
+    want = json.loads(json.dumps(want))
     done = marker.is_file() and json.loads(marker.read_text()) == want and (run / "summary.json").is_file()
     t0 = time.perf_counter()
     if args.retrain or not done:

@@ -32,8 +32,8 @@ def execute_ray(address: str, plan: Plan, cpus_per_task: float = 1.0) -> tuple[l
             raise InputError(f"--ray {address}: cannot connect to a Ray cluster ({e})") from None
     threads = _thread_counts()
     try:
-        # Ray starts workers with OMP_NUM_THREADS=1; the driver's OpenMP count instead (numba's omp layer and
-        # torch read it when they start their pools)
+        # Ray starts workers with OMP_NUM_THREADS=1; give them the driver's larger thread count instead, the
+        # one environment difference found between driver and worker (torch / numba counts are set below)
         opts: dict[str, Any] = {"num_cpus": cpus_per_task, "runtime_env": {"env_vars": {"OMP_NUM_THREADS": str(max(threads))}}}
         prep_task = ray.remote(**opts)(_with_threads(prepare_scene, threads))
         job_task = ray.remote(**opts)(_with_threads(run_job, threads))
