@@ -59,6 +59,7 @@ RULES: dict[str, tuple[float, bool, float | None]] = {
     "max_extrapolate_frames": _NON_NEGATIVE,
     "guided_max_error_px": _NON_NEGATIVE,  # 0: off
     "clean_fusion": _FRACTION,
+    "balance_prior": _NON_NEGATIVE,  # e2v run: pseudo-events of the polarity balance (0: none)
     # capture: the video's cut (seconds after its first frame) and what it does not say
     "fps_max": _POSITIVE,
     "start": _NON_NEGATIVE,

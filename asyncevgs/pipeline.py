@@ -58,6 +58,7 @@ class PipelineConfig:
     event_frames: int = 0  # E2V frames to write (0: twice the scene's RGB frames)
     e2v_method: str = "learned"  # e2v run --method (learned or hpf)
     e2v_fine_windows: int | None = schedule.FINE_WINDOWS  # e2v run --fine-windows (None: every window, slower)
+    e2v_balance: str = "auto"  # e2v run --balance (auto | on | off: the per-pixel polarity balance)
     max_steps: int | None = None  # cap on the training steps (asyncevgs train --max-steps)
     seed: int = 0
 
@@ -223,9 +224,16 @@ def run_pipeline(
     meta = scene_dir / "scene.json"
     h_rgb = tree_sha256(scene.rgb, scene_dir)
     h_meta = file_sha256(meta) if meta.is_file() else None
+    from asyncevgs.e2v.balance import BalanceConfig
     from asyncevgs.e2v.run import E2VRunConfig, run_e2v
 
-    ecfg = E2VRunConfig(method=cfg.e2v_method, num_frames=n_frames, fine_windows=cfg.e2v_fine_windows, progress=progress)
+    ecfg = E2VRunConfig(
+        method=cfg.e2v_method,
+        num_frames=n_frames,
+        fine_windows=cfg.e2v_fine_windows,
+        balance=BalanceConfig(mode=cfg.e2v_balance),
+        progress=progress,
+    )
     # the resolved config, as for training: a changed E2V default (its schedule, say) reruns the stage
     h_e2v = _hash("e2v", file_sha256(scene.events), h_meta, ecfg.to_json())
 
@@ -339,6 +347,8 @@ class Run:
     e2v_fine_windows: int | None = schedule.FINE_WINDOWS
     """Windows the E2V network sees as trained before each frame (see 'asyncevgs e2v run --help'); None:
     every window (about 2x the E2V time; the demo scene's ours gave 21.05 dB that way against 20.44)."""
+    e2v_balance: Literal["auto", "on", "off"] = "auto"
+    """Per-pixel polarity balance of the events (see 'asyncevgs e2v run --help'); auto: on noisy streams."""
     max_steps: int | None = None
     """Cap on the training steps (a quicker, weaker run)."""
     seed: int = 0
@@ -356,6 +366,7 @@ class Run:
             event_frames=self.event_frames,
             e2v_method=self.e2v_method,
             e2v_fine_windows=self.e2v_fine_windows,
+            e2v_balance=self.e2v_balance,
             max_steps=self.max_steps,
             seed=self.seed,
         )

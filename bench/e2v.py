@@ -47,6 +47,7 @@ import tyro
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from asyncevgs.e2v.balance import BalanceConfig  # noqa: E402
 from asyncevgs.e2v.checkpoint import SHIPPED_CLEAN_WEIGHTS, SHIPPED_WEIGHTS, load_checkpoint  # noqa: E402
 from asyncevgs.e2v.ensemble import FlipEnsemble  # noqa: E402
 from asyncevgs.e2v.evaluate import AsRun, reconstruct_as_run, reconstruct_hpf, reconstruct_learned, score  # noqa: E402
@@ -93,6 +94,8 @@ class Args:
     scene3d_first_seed: int = SEED_3D  # their first seed (7002.. is a second set, never looked at while designing round 3)
     scene_skip_s: float = 0.2  # 3D sets: seconds left out at the start of each sweep (filters settle)
     sections: str = "synth,scenes,scenes3d,real,speed"  # which parts to run
+    noise: str = "clean,realistic"  # noise presets of the simulated sections
+    balance: str = "auto"  # learned: e2v run's --balance (auto | on | off; asyncevgs/e2v/balance.py)
     name: str = "e2v"  # results file: bench/results/NAME.json
     regenerate: bool = False  # re-simulate the held-out 3D scenes even when cached
 
@@ -388,7 +391,8 @@ def main(args: Args) -> int:
         raise SystemExit(f"{args.clean_weights}: no such clean network; pass --no-gate to score --weights alone")
     learned = E2VRunConfig(method="learned", network="auto" if args.gate else "general", general_weights=args.weights,
                            clean_weights=args.clean_weights, clean_flips=args.clean_flips,
-                           clean_fusion=FusionConfig(weight=args.clean_fusion), threads=args.threads, progress=False)  # fmt: skip
+                           clean_fusion=FusionConfig(weight=args.clean_fusion), threads=args.threads, progress=False,
+                           balance=BalanceConfig(mode=args.balance))  # fmt: skip
     check_config(learned)
     sections = set(args.sections.split(","))
     n_seq = 3 if args.quick else args.sequences
@@ -399,7 +403,9 @@ def main(args: Args) -> int:
         "args": {k: str(v) for k, v in vars(args).items()},
     }
     t0 = time.time()
-    for noise in ("clean", "realistic"):
+    for noise in args.noise.split(","):
+        if noise not in ("clean", "realistic"):
+            raise SystemExit(f"--noise: unknown preset {noise!r} (clean, realistic)")
         if "synth" in sections:
             streams = synth_streams(noise, n_seq, 1000 + args.seed)
             report[f"synth_{noise}"] = evaluate_streams(streams, learned, args.skip)

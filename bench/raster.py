@@ -25,12 +25,15 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+from asyncevgs.sysinfo import cpu_isa  # noqa: E402
+
 SIZES = {"160x90": (160, 90), "320x180": (320, 180), "640x360": (640, 360)}
 NS = (10_000, 30_000, 100_000)
 TORCH_CONFIGS = [(10_000, "160x90"), (10_000, "320x180"), (30_000, "320x180")]
 
 
-def run_one(n: int, size: str, backend: str, repeats: int, seed: int) -> dict:
+def run_one(n: int, size: str, backend: str, repeats: int, seed: int, warmup: int = 1) -> dict:
     """Time one configuration in this process (called in the child)."""
     import torch
 
@@ -46,7 +49,7 @@ def run_one(n: int, size: str, backend: str, repeats: int, seed: int) -> dict:
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     fwd, bwd, cpu = [], [], []
     info = {}
-    for i in range(repeats + 1):  # the first call warms caches (and numba's JIT cache load)
+    for i in range(repeats + warmup):  # the first calls warm caches (numba's JIT cache load, the allocator)
         for v in leaves:
             v.grad = None
         t0, c0 = time.perf_counter(), time.process_time()
@@ -54,7 +57,7 @@ def run_one(n: int, size: str, backend: str, repeats: int, seed: int) -> dict:
         t1 = time.perf_counter()
         (col.sum() + 0.5 * alp.sum()).backward()
         t2, c2 = time.perf_counter(), time.process_time()
-        if i > 0:
+        if i >= warmup:
             fwd.append(1e3 * (t1 - t0))
             bwd.append(1e3 * (t2 - t1))
             cpu.append(1e3 * (c2 - c0))
@@ -82,7 +85,13 @@ def run_one(n: int, size: str, backend: str, repeats: int, seed: int) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="only the 30k @ 320x180 goal and its torch baseline")
-    ap.add_argument("--repeats", type=int, default=7, help="timed repeats per numba configuration")
+    ap.add_argument("--repeats", type=int, default=15, help="timed repeats per numba configuration")
+    ap.add_argument(
+        "--warmup",
+        type=int,
+        default=3,
+        help="untimed calls first (the first one loads numba's cache; the next two were still 10-20 %% slower than a training loop's steady state)",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-torch", action="store_true", help="skip the (slow) pure-torch baseline")
     ap.add_argument(
@@ -98,15 +107,18 @@ def main() -> int:
     if a.child:
         n, size, backend = int(a.child[0]), a.child[1], a.child[2]
         reps = a.repeats if backend == "numba" else 1
-        print(json.dumps(run_one(n, size, backend, reps, a.seed)))
+        print(json.dumps(run_one(n, size, backend, reps, a.seed, a.warmup if backend == "numba" else 1)))
         return 0
     configs = [(30_000, "320x180", "numba")] if a.quick else [(n, s, "numba") for n in NS for s in SIZES]
     if not a.no_torch:
         configs += [(n, s, "torch") for n, s in ([(30_000, "320x180")] if a.quick else TORCH_CONFIGS)]
     load = os.getloadavg()
+    isa = cpu_isa()
+    print(f"CPU vector ISA: {isa}, {os.cpu_count()} cores", flush=True)
     rows = []
     for n, size, backend in configs:
-        cmd = [sys.executable, __file__, "--child", str(n), size, backend, "--repeats", str(a.repeats), "--seed", str(a.seed)]
+        cmd = [sys.executable, __file__, "--child", str(n), size, backend, "--repeats", str(a.repeats), "--seed", str(a.seed),
+               "--warmup", str(a.warmup)]  # fmt: skip
         env = dict(os.environ)
         if not a.omp_active:
             env.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -132,6 +144,9 @@ def main() -> int:
     tmp.write_text(
         json.dumps(
             {
+                "isa": isa,
+                "cpu_count": os.cpu_count(),
+                "warmup": a.warmup,
                 "rows": rows,
                 "speedups": speedups,
                 "load_before": load,

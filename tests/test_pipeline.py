@@ -61,6 +61,14 @@ def test_run_skips_what_is_unchanged_and_reruns_downstream_of_a_change(scene_cop
     )
     assert _states(s) == {"e2v": "ran", "poses": "ran", "train": "ran", "eval": "ran"}
     assert json.loads((out / "e2v" / "frames.json").read_text())["windows"]["fine_windows"] is None
+    # the polarity balance turned off (auto decides by the noise gate): e2v reruns, frames.json says so
+    s = run_pipeline(
+        scene_copy,
+        out,
+        PipelineConfig(method="deblurgs", pose_backend="gt", max_steps=6, e2v_fine_windows=None, e2v_balance="off"),
+        progress=False,
+    )
+    assert _states(s)["e2v"] == "ran" and json.loads((out / "e2v" / "frames.json").read_text())["balance"] is None
 
 
 def test_run_without_test_views_writes_splats_and_says_so(scene_copy: Path, tmp_path: Path) -> None:

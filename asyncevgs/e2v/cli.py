@@ -40,11 +40,16 @@ class Run:
     width: int | None = None  # sensor size when neither the file nor scene.json says (must agree with them where they do)
     height: int | None = None  # sensor height (with --width)
     preprocess: bool = True  # bilateral denoising + brightness balancing (the paper's)
+    balance: Literal["auto", "on", "off"] = "auto"
+    """weigh each pixel's ON and OFF events so that their counts over the stream balance: removes the fixed pattern of mismatched thresholds (asyncevgs/e2v/balance.py). auto: where the noise gate finds a noisy stream (any real sensor); off: for a scene whose brightness changes for good (a light switched on)"""
+    balance_prior: float = 20.0
+    """--balance: pseudo-events added to both polarities' counts (pixels with few events keep weights near 1)"""
     hpf_cutoff_hz: float = 5.0  # hpf method: cutoff frequency in Hz (alpha = 2 pi f rad/s)
     threads: int = 2  # torch CPU threads
     seed: int = 0  # no randomness is used; kept for the uniform interface
 
     def run(self) -> int:
+        from asyncevgs.e2v.balance import BalanceConfig
         from asyncevgs.e2v.fusion import FusionConfig
         from asyncevgs.e2v.run import E2VRunConfig, run_e2v
 
@@ -57,10 +62,12 @@ class Run:
                 events_per_window=self.events_per_window, fine_windows=self.fine_windows, far_windows=self.far_windows,
                 merge_factor=self.merge_factor, ensemble_windows=self.ensemble_windows, width=self.width, height=self.height, preprocess=self.preprocess,
                 hpf_cutoff_hz=self.hpf_cutoff_hz, threads=self.threads,
+                balance=BalanceConfig(mode=self.balance, prior_events=self.balance_prior),
             ),
         )  # fmt: skip
         net = f", {summary['network']} network" if summary["network"] else ""
         net += f" + {summary['fusion']['cutoff_hz']:g} Hz filter fused" if summary["fusion"] else ""
+        net += ", polarity-balanced" if summary["balance"] else ""
         print(
             f"wrote {summary['num_frames']} frames to {self.out} ({summary['frames_per_second']:.1f} frames/s, {summary['windows']} windows{net})"
         )

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from asyncevgs.e2v.balance import PolarityGains
 from asyncevgs.e2v.gate import GateResult
 from asyncevgs.e2v.hpf import HighPassFilter
 from asyncevgs.e2v.metrics import frame_scores
@@ -64,9 +65,18 @@ def reconstruct_learned(
     return reconstruct_at(events, width, height, times, recon, events_per_window)
 
 
-def reconstruct_hpf(events: Events, width: int, height: int, times: np.ndarray, cutoff_hz: float, contrast: float) -> np.ndarray:
-    """High-pass filter display images ``exp(L / 2.2)`` at ``times`` [K]: float32 [K, H, W]."""
-    f = HighPassFilter(width, height, cutoff_hz, contrast, t_init=int(events.t[0]) if len(events) else 0)
+def reconstruct_hpf(
+    events: Events,
+    width: int,
+    height: int,
+    times: np.ndarray,
+    cutoff_hz: float,
+    contrast: float,
+    gains: PolarityGains | None = None,
+) -> np.ndarray:
+    """High-pass filter display images ``exp(L / 2.2)`` at ``times`` [K]: float32 [K, H, W]; ``gains``:
+    per-pixel polarity weights (``balance.py``), None: +-1 (the classical filter)."""
+    f = HighPassFilter(width, height, cutoff_hz, contrast, int(events.t[0]) if len(events) else 0, gains)
     return reconstruct_at(events, width, height, times, FilterReconstructor(f), None)
 
 

@@ -15,6 +15,7 @@ import math
 import numba
 import numpy as np
 
+from asyncevgs.e2v.balance import PolarityGains, signed_weights
 from asyncevgs.errors import InputError
 from asyncevgs.events.base import Events
 
@@ -48,9 +49,20 @@ class HighPassFilter:
 
     >>> f = HighPassFilter(320, 180, cutoff_hz=5.0, contrast=0.2)
     >>> f.update(events); img = f.display(t_us)   # [H, W] float32
+
+    ``gains``: per-pixel polarity weights (``balance.py``): an event adds ``contrast * g`` instead of
+    ``contrast * p``.
     """
 
-    def __init__(self, width: int, height: int, cutoff_hz: float = 5.0, contrast: float = 0.2, t_init: int = 0):
+    def __init__(
+        self,
+        width: int,
+        height: int,
+        cutoff_hz: float = 5.0,
+        contrast: float = 0.2,
+        t_init: int = 0,
+        gains: PolarityGains | None = None,
+    ):
         if cutoff_hz < 0 or not math.isfinite(cutoff_hz):
             raise InputError(f"hpf cutoff must be a finite number >= 0 Hz, got {cutoff_hz}")
         if not contrast > 0:
@@ -60,6 +72,7 @@ class HighPassFilter:
         self.contrast = float(contrast)
         self.L = np.zeros(self.width * self.height, np.float64)
         self.t_last = np.full(self.width * self.height, float(t_init), np.float64)
+        self.gains = gains
 
     def update(self, events: Events) -> None:
         """Feed events (sorted, inside the sensor)."""
@@ -68,7 +81,8 @@ class HighPassFilter:
         if int(events.x.max()) >= self.width or int(events.y.max()) >= self.height:
             raise InputError(f"events fall outside the {self.width}x{self.height} sensor")
         idx = events.y.astype(np.int64) * self.width + events.x.astype(np.int64)
-        _hpf_kernel(self.L, self.t_last, idx, events.t.astype(np.float64), events.p.astype(np.float64), self.alpha, self.contrast)
+        p = signed_weights(events, self.width, self.gains)
+        _hpf_kernel(self.L, self.t_last, idx, events.t.astype(np.float64), p, self.alpha, self.contrast)
 
     def log_estimate(self, t_us: int) -> np.ndarray:
         """Relative log intensity at ``t_us`` (after the last event fed), float32 [H, W]."""

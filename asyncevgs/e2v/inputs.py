@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from asyncevgs.e2v.balance import PolarityGains
 from asyncevgs.e2v.hpf import HighPassFilter
 from asyncevgs.e2v.voxel import events_to_voxel
 from asyncevgs.events.base import Events
@@ -28,10 +29,19 @@ class ModelInput:
     >>> x = mk(window_events, t_end_us)   # float32 tensor [1, 5 + 2, 180, 320]
     """
 
-    def __init__(self, num_bins: int, hpf_inputs: Sequence[float], width: int, height: int, t_init: int = 0):
+    def __init__(
+        self,
+        num_bins: int,
+        hpf_inputs: Sequence[float],
+        width: int,
+        height: int,
+        t_init: int = 0,
+        gains: PolarityGains | None = None,
+    ):
         self.num_bins = int(num_bins)
         self.width, self.height = int(width), int(height)
-        self.filters = [HighPassFilter(width, height, float(c), HPF_INPUT_CONTRAST, t_init) for c in hpf_inputs]
+        self.gains = gains  # per-pixel polarity weights (balance.py) for the voxel grid and the filters; None: +-1
+        self.filters = [HighPassFilter(width, height, float(c), HPF_INPUT_CONTRAST, t_init, gains) for c in hpf_inputs]
 
     @property
     def channels(self) -> int:
@@ -39,7 +49,7 @@ class ModelInput:
 
     def array(self, events: Events, t_end: int) -> np.ndarray:
         """Input of one window as float32 [channels, H, W]."""
-        vox = events_to_voxel(events, self.num_bins, self.width, self.height)
+        vox = events_to_voxel(events, self.num_bins, self.width, self.height, gains=self.gains)
         if not self.filters:
             return vox
         extra = []
@@ -58,7 +68,9 @@ class ModelInput:
         return torch.from_numpy(self.array(events, t_end))[None]
 
 
-def model_input_for(model: torch.nn.Module, width: int, height: int, t_init: int = 0) -> ModelInput:
-    """The input builder a loaded model needs (its ``cfg.hpf_inputs``, if any)."""
+def model_input_for(
+    model: torch.nn.Module, width: int, height: int, t_init: int = 0, gains: PolarityGains | None = None
+) -> ModelInput:
+    """The input builder a loaded model needs (its ``cfg.hpf_inputs``, if any); ``gains`` as ModelInput's."""
     cfg = getattr(model, "cfg", None)
-    return ModelInput(getattr(model, "num_bins", 5), tuple(getattr(cfg, "hpf_inputs", ()) or ()), width, height, t_init)
+    return ModelInput(getattr(model, "num_bins", 5), tuple(getattr(cfg, "hpf_inputs", ()) or ()), width, height, t_init, gains)

@@ -10,7 +10,9 @@ picked by ``voxel.frame_schedule`` are written. ``frames.json``::
     {"method": "learned", "width": W, "height": H, "size_source": "file", "preprocess": {...}, "frames": [
         {"file": "frame_00000.png", "t_us": t1, "t0_us": t0, "t1_us": t1, "window": k, "num_events": n}, ...]}
 
-``t_us`` is the window's end (event clock): the time the reconstruction shows. Windows are half-open
+``balance`` is the polarity balance's record (``balance.py``: its options and the ON gains'
+percentiles), None where it was off (``--balance``; ``auto``: on where the noise gate finds a noisy
+stream). ``t_us`` is the window's end (event clock): the time the reconstruction shows. Windows are half-open
 ``[t0_us, t1_us)``. With ``times_us`` (``--times-us``) the frames are at those times instead: each
 interval between two of them is cut into equal-count windows (``stream.time_steps``, the evaluation's
 schedule), ``[t0_us, t1_us)`` is the interval (events at or before ``t_us``, so ``t1_us = t_us + 1``)
@@ -35,6 +37,8 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
+from asyncevgs.e2v.balance import BalanceConfig, polarity_gains
+from asyncevgs.e2v.balance import summary as balance_summary
 from asyncevgs.e2v.checkpoint import load_checkpoint, load_shipped, shipped_path
 from asyncevgs.e2v.ensemble import FlipEnsemble
 from asyncevgs.e2v.fusion import FusionConfig
@@ -97,6 +101,9 @@ class E2VRunConfig:
     width: int | None = None  # sensor size, where neither the file nor scene.json states it (must agree where they do)
     height: int | None = None
     preprocess: bool = True  # bilateral + brightness balancing
+    # per-pixel ON / OFF event weights from the stream's own counts (balance.py): removes the fixed
+    # pattern that mismatched thresholds leave (realistic room, rig poses: 0.74 % / 0.32 deg -> 0.48 / 0.17)
+    balance: BalanceConfig = field(default_factory=BalanceConfig)
     preprocess_cfg: PreprocessConfig = field(default_factory=PreprocessConfig)
     hpf_cutoff_hz: float = 5.0  # hpf cutoff (alpha = 2 pi f rad/s)
     hpf_contrast: float | None = None  # hpf per-event log step; None: the scene's threshold, else 0.2
@@ -161,6 +168,16 @@ def _pick_network(cfg: E2VRunConfig, chunks: Chunks, W: int, H: int) -> tuple[Li
         raise InputError(f"unknown network {cfg.network!r} (auto | general | clean)")
 
 
+def _balance_on(cfg: E2VRunConfig, gate: GateResult | None, chunks: Chunks, W: int, H: int) -> tuple[bool, GateResult | None]:
+    """Whether the stream's events get the polarity balance (``balance.py``), and the gate's verdict:
+    ``auto`` asks the noise gate (run here if the network choice did not already) for a noisy stream."""
+    if cfg.balance.mode != "auto":
+        return cfg.balance.mode == "on", gate
+    if gate is None:
+        gate = gate_stream(chunks(), W, H, cfg.gate)
+    return gate.choice == "general", gate
+
+
 def check_config(cfg: E2VRunConfig) -> None:
     """InputError for options that do not go together."""
     if cfg.method not in ("learned", "hpf", "checkpoint"):
@@ -186,6 +203,7 @@ def check_config(cfg: E2VRunConfig) -> None:
     if cfg.ensemble_windows is not None and cfg.ensemble_windows < 0:
         raise InputError(f"--ensemble-windows must be >= 0 (or None: every fine window), got {cfg.ensemble_windows}")
     cfg.clean_fusion.check()
+    cfg.balance.check()
 
 
 def _schedule_meta(cfg: E2VRunConfig) -> dict[str, Any]:
@@ -225,9 +243,12 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
     which, gate = _pick_network(cfg, chunks, W, H)
     model = None if cfg.method == "hpf" else _model_for(cfg, which)
     times = None if cfg.times_us is None else check_times(cfg.times_us)
-    sc = scan(chunks(), times)  # count, first and last time (and the counts at the times)
+    balance, gate = _balance_on(cfg, gate, chunks, W, H)
+    # count, first and last time, the counts at the times and each pixel's ON / OFF counts
+    sc = scan(chunks(), times, (W, H) if balance else None)
     if sc.num_events == 0:
         raise InputError("the event stream holds no events", path)
+    gains = None if sc.polarity_counts is None else polarity_gains(*sc.polarity_counts, cfg.balance)
     if times is not None:
         per = cfg.events_per_window if cfg.events_per_window is not None else WindowSpec().resolved_count(W, H)
         spec = WindowSpec("count", events_per_window=int(per))
@@ -250,14 +271,14 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
     hpf = fusion = None
     if cfg.method == "hpf":
         hpf = HighPassFilter(
-            W, H, cfg.hpf_cutoff_hz, cfg.hpf_contrast if cfg.hpf_contrast is not None else c_scene, t_init=t_init
+            W, H, cfg.hpf_cutoff_hz, cfg.hpf_contrast if cfg.hpf_contrast is not None else c_scene, t_init, gains
         )
         recon: Any = FilterReconstructor(hpf)
     else:
         if cfg.method == "learned" and which == "clean" and cfg.clean_fusion.weight > 0:
             fc = cfg.clean_fusion
-            fusion = HighPassFilter(W, H, fc.cutoff_hz, fc.contrast if fc.contrast is not None else c_scene, t_init=t_init)
-        recon = NetworkReconstructor(model, W, H, t_init, fusion, cfg.clean_fusion.weight)
+            fusion = HighPassFilter(W, H, fc.cutoff_hz, fc.contrast if fc.contrast is not None else c_scene, t_init, gains)
+        recon = NetworkReconstructor(model, W, H, t_init, fusion, cfg.clean_fusion.weight, gains)
     if times is not None:
         steps = time_steps(chunks(), times, sc.counts, spec.events_per_window, t_first)
     else:
@@ -281,6 +302,7 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
             **_schedule_meta(cfg),
         },
         "hpf": {"cutoff_hz": cfg.hpf_cutoff_hz, "contrast": hpf.contrast} if hpf is not None else None,
+        "balance": balance_summary(gains, cfg.balance),
     }
     return E2VStream(
         reconstruct_stream(steps, recon, on_window), n_windows, which if cfg.method == "learned" else None, gate, meta
@@ -356,6 +378,7 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         "size_source": size.source,
         "windows": {**m["windows"], "count": windows},
         "hpf": m["hpf"],
+        "balance": m["balance"],
         "preprocess": dataclasses.asdict(cfg.preprocess_cfg) if cfg.preprocess else None,
         "frames": [{"file": e["file"], **{kk: vv for kk, vv in e.items() if kk != "file"}} for e in entries],
     }
@@ -368,6 +391,7 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         "method": cfg.method,
         "network": st.network,
         "fusion": meta["fusion"],
+        "balance": meta["balance"],
         "width": W,
         "height": H,
         "size_source": size.source,

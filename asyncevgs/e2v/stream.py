@@ -35,6 +35,7 @@ from typing import Any, Literal, NamedTuple, Protocol
 import numpy as np
 import torch
 
+from asyncevgs.e2v.balance import PolarityGains, count_polarities
 from asyncevgs.e2v.ensemble import FlipEnsemble
 from asyncevgs.e2v.fusion import fuse
 from asyncevgs.e2v.hpf import HighPassFilter
@@ -66,6 +67,7 @@ class Scan(NamedTuple):
     t_first: int | None  # None: no events
     t_last: int | None
     counts: np.ndarray | None  # int64 [K]: events with t <= times[k] (when times were given)
+    polarity_counts: tuple[np.ndarray, np.ndarray] | None = None  # (ON, OFF) int64 [H * W] per pixel (when a size was given)
 
 
 def check_times(times: Any) -> np.ndarray:
@@ -76,11 +78,12 @@ def check_times(times: Any) -> np.ndarray:
     return times
 
 
-def scan(chunks: Iterable[Events], times: np.ndarray | None = None) -> Scan:
-    """Event count, first and last time and (with ``times`` [K]) the number of events at or before each
-    time, by one streamed pass."""
+def scan(chunks: Iterable[Events], times: np.ndarray | None = None, size: tuple[int, int] | None = None) -> Scan:
+    """Event count, first and last time, (with ``times`` [K]) the number of events at or before each
+    time and (with ``size`` = (W, H)) each pixel's ON and OFF counts (``balance.py``), by one streamed pass."""
     n, t_first, t_last = 0, None, None
     counts = None if times is None else np.zeros(len(times), np.int64)
+    pol = None if size is None else (np.zeros(size[0] * size[1], np.int64), np.zeros(size[0] * size[1], np.int64))
     for ev in chunks:
         if len(ev) == 0:
             continue
@@ -90,7 +93,11 @@ def scan(chunks: Iterable[Events], times: np.ndarray | None = None) -> Scan:
         n += len(ev)
         if counts is not None:
             counts += np.searchsorted(ev.t, times, side="right")
-    return Scan(n, t_first, t_last, counts)
+        if pol is not None:
+            a, b = count_polarities(ev, size[0], size[1])
+            pol[0][:] += a
+            pol[1][:] += b
+    return Scan(n, t_first, t_last, counts, pol)
 
 
 @dataclass(frozen=True)
@@ -253,14 +260,16 @@ class NetworkReconstructor:
     into what it reads out (``fusion.fuse``; the filter sees every window). Before the first window it
     reads mid-gray (0.5). Images are the network's values, not clipped. Steps of kind "coarse" run a
     mirror ensemble's unflipped copy only (``FlipEnsemble.plain``); "filters" steps feed the events to
-    the input filters and the fused filter only."""
+    the input filters and the fused filter only. ``gains``: per-pixel polarity weights of the network's
+    input (``balance.py``; the fused filter carries its own)."""
 
     def __init__(self, model: torch.nn.Module, width: int, height: int, t_init: int = 0,
-                 fusion: HighPassFilter | None = None, fusion_weight: float = 0.0):  # fmt: skip
+                 fusion: HighPassFilter | None = None, fusion_weight: float = 0.0,
+                 gains: PolarityGains | None = None):  # fmt: skip
         # channels-last weights (converted in place: the caller's model too), inputs and states:
         # ~1.2x faster on CPU (oneDNN), images equal to ~1e-7
         self.model = model.eval().to(memory_format=torch.channels_last)
-        self.mk = model_input_for(model, width, height, t_init)
+        self.mk = model_input_for(model, width, height, t_init, gains)
         self.state: Any = None
         self.pred: torch.Tensor | None = None
         self.blank = np.full((height, width), 0.5, np.float32)

@@ -15,6 +15,7 @@ from typing import Literal
 import numpy as np
 import torch
 
+from asyncevgs.e2v.balance import PolarityGains, signed_weights
 from asyncevgs.errors import InputError
 from asyncevgs.events.base import Events, rechunk_by_count, rechunk_by_time
 
@@ -22,10 +23,13 @@ DEFAULT_BINS = 5  # E2VID / FireNet checkpoints are trained with 5 bins
 DEFAULT_EVENTS_PER_PIXEL = 0.35  # window size N = 0.35 * W * H events (paper / E2VID default)
 
 
-def events_to_voxel(events: Events, num_bins: int, width: int, height: int, normalize: bool = True) -> np.ndarray:
+def events_to_voxel(
+    events: Events, num_bins: int, width: int, height: int, normalize: bool = True, gains: PolarityGains | None = None
+) -> np.ndarray:
     """E2VID voxel grid of one window of events.
 
-    events: sorted by t, coordinates inside the ``width`` x ``height`` sensor.
+    events: sorted by t, coordinates inside the ``width`` x ``height`` sensor. ``gains``: per-pixel
+    polarity weights (``balance.py``) in place of +-1.
     Returns float32 [num_bins, height, width]; all zeros for an empty window.
     """
     if num_bins < 1:
@@ -41,7 +45,7 @@ def events_to_voxel(events: Events, num_bins: int, width: int, height: int, norm
         span = t[-1] - t[0]
         # E2VID divides by (tN - t0) and uses 1 when it is 0 (all events at one instant -> bin 0)
         ts = (num_bins - 1) * (t - t[0]) / (span if span > 0 else 1.0)
-        p = events.p.astype(np.float64)
+        p = signed_weights(events, width, gains)
         ti = np.floor(ts).astype(np.int64)
         dt = ts - ti
         pix = y * width + x

@@ -115,7 +115,8 @@ def test_e2v_run_blends_the_filter_into_the_clean_network_only(tmp_path) -> None
         "clean",
     ]
     assert main([*args, "--out", str(root), "--quiet"]) == 0
-    base = ["e2v", "run", str(root), "--no-preprocess"]
+    # --balance off: _filter_frames rebuilds the fused filter from the raw events (test_balance covers the weights)
+    base = ["e2v", "run", str(root), "--no-preprocess", "--balance", "off"]
     runs = {"fused": ["--network", "clean", "--no-clean-flips"], "plain": ["--network", "clean", "--no-clean-flips", "--clean-fusion", "0"],
             "general": ["--network", "general"]}  # fmt: skip
     meta = {}

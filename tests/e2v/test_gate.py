@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from asyncevgs.e2v.balance import BalanceConfig
 from asyncevgs.e2v.checkpoint import SHIPPED_CLEAN_WEIGHTS
 from asyncevgs.e2v.gate import GateConfig, choose, gate_events, gate_stream, spread_ratio
 from asyncevgs.e2v.run import E2VRunConfig, run_e2v
@@ -92,16 +93,22 @@ def test_run_e2v_records_the_gate(tmp_path: Path) -> None:
     s = run_e2v(path, tmp_path / "auto", E2VRunConfig(num_frames=4, progress=False, threads=1))
     meta = json.loads((tmp_path / "auto" / "frames.json").read_text())
     assert s["network"] == "clean" == meta["noise_gate"]["choice"] and meta["weights"] == SHIPPED_CLEAN_WEIGHTS.name
-    assert meta["ensemble"] == "flips"
+    assert meta["ensemble"] == "flips" and meta["balance"] is None  # a clean stream: no polarity balance
     noisy = tmp_path / "noisy.h5"
     write_events(noisy, grating_events(noise_hz=50.0), W, H)
-    assert run_e2v(noisy, tmp_path / "n", E2VRunConfig(num_frames=4, progress=False, threads=1))["network"] == "general"
+    s = run_e2v(noisy, tmp_path / "n", E2VRunConfig(num_frames=4, progress=False, threads=1))
+    assert s["network"] == "general" and s["balance"] is not None
     forced = run_e2v(path, tmp_path / "forced", E2VRunConfig(network="general", num_frames=4, progress=False, threads=1))
     meta = json.loads((tmp_path / "forced" / "frames.json").read_text())
     assert (
         forced["network"] == "general"
-        and meta["noise_gate"] is None
+        and meta["noise_gate"]["choice"] == "clean"  # asked for the balance only: off on a clean stream
+        and meta["balance"] is None
         and meta["weights"] == "firenet_asyncevgs.pt"
         and meta["ensemble"] is None
     )
+    cfg = E2VRunConfig(network="general", num_frames=4, progress=False, threads=1, balance=BalanceConfig(mode="on"))
+    run_e2v(path, tmp_path / "on", cfg)
+    meta = json.loads((tmp_path / "on" / "frames.json").read_text())
+    assert meta["noise_gate"] is None and meta["balance"]["prior_events"] == 20.0  # not gated at all
     assert run_e2v(path, tmp_path / "h", E2VRunConfig(method="hpf", num_frames=4, progress=False))["network"] is None

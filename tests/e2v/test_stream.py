@@ -13,6 +13,8 @@ import torch
 from PIL import Image
 
 from asyncevgs.cli import main
+from asyncevgs.e2v.balance import BalanceConfig, count_polarities, polarity_gains
+from asyncevgs.e2v.balance import summary as balance_summary
 from asyncevgs.e2v.evaluate import reconstruct_as_run, reconstruct_at, reconstruct_hpf, reconstruct_learned
 from asyncevgs.e2v.hpf import HighPassFilter
 from asyncevgs.e2v.inputs import model_input_for
@@ -109,16 +111,20 @@ def _as_written(img: np.ndarray) -> np.ndarray:
     return np.round(np.clip(q, 0, 1) * 255).astype(np.uint8)
 
 
-@pytest.mark.parametrize("method", ["learned", "hpf"])
-def test_run_at_times_writes_the_evaluations_images(seq: tuple[Events, np.ndarray], tmp_path: Path, method: str) -> None:
+@pytest.mark.parametrize("method, balance", [("learned", "auto"), ("hpf", "off"), ("hpf", "on")])
+def test_run_at_times_writes_the_evaluations_images(
+    seq: tuple[Events, np.ndarray], tmp_path: Path, method: str, balance: str
+) -> None:
     """``e2v run --times-us`` on an event file = ``evaluate`` on the same events in memory: the clean
-    network as run (mirror ensemble, fusion) and the filter, frame for frame."""
+    network as run (mirror ensemble, fusion) and the filter (with and without the polarity balance,
+    whose gains come from the whole stream's counts), frame for frame."""
     ev, times = seq
     path = tmp_path / "events.h5"
     write_events(path, ev, W, H)
     cfg = E2VRunConfig(
-        method=method, network="clean", times_us=tuple(times.tolist()), preprocess=False, progress=False, threads=1
-    )
+        method=method, network="clean", times_us=tuple(times.tolist()), preprocess=False, progress=False, threads=1,
+        balance=BalanceConfig(mode=balance),
+    )  # fmt: skip
     s = run_e2v(path, tmp_path / "out", cfg)
     meta = json.loads((tmp_path / "out" / "frames.json").read_text())
     fr = meta["frames"]
@@ -129,7 +135,9 @@ def test_run_at_times_writes_the_evaluations_images(seq: tuple[Events, np.ndarra
         assert s["network"] == "clean" and meta["ensemble"] == "flips" and meta["fusion"] is not None
         ref = reconstruct_as_run(ev, W, H, times, None, cfg).images
     else:
-        ref = 0.5 * reconstruct_hpf(ev, W, H, times, cfg.hpf_cutoff_hz, 0.2)
+        gains = polarity_gains(*count_polarities(ev, W, H)) if balance == "on" else None
+        assert meta["balance"] == (None if gains is None else balance_summary(gains, cfg.balance))
+        ref = 0.5 * reconstruct_hpf(ev, W, H, times, cfg.hpf_cutoff_hz, 0.2, gains)
     written = np.stack([np.array(Image.open(tmp_path / "out" / f["file"])) for f in fr])
     assert np.array_equal(written, _as_written(ref))
 
