@@ -102,7 +102,7 @@ class E2VRunConfig:
     height: int | None = None
     preprocess: bool = True  # bilateral + brightness balancing
     # per-pixel ON / OFF event weights from the stream's own counts (balance.py): removes the fixed
-    # pattern that mismatched thresholds leave (realistic room, rig poses: 0.74 % / 0.32 deg -> 0.48 / 0.17)
+    # pattern that mismatched thresholds leave (realistic room, rig RGB poses: 0.74 % / 0.32 deg -> 0.42 / 0.17)
     balance: BalanceConfig = field(default_factory=BalanceConfig)
     preprocess_cfg: PreprocessConfig = field(default_factory=PreprocessConfig)
     hpf_cutoff_hz: float = 5.0  # hpf cutoff (alpha = 2 pi f rad/s)
