@@ -30,7 +30,6 @@ where the noise gate (``gate.py``) finds a noisy stream, the same test that pick
 
 from __future__ import annotations
 
-from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
@@ -78,17 +77,6 @@ def count_polarities(events: Events, width: int, height: int) -> tuple[np.ndarra
     return np.bincount(idx[on], minlength=n), np.bincount(idx[~on], minlength=n)
 
 
-def count_stream(chunks: Iterable[Events], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`count_polarities` summed over a stream of batches."""
-    n_on = np.zeros(int(width) * int(height), np.int64)
-    n_off = np.zeros_like(n_on)
-    for ev in chunks:
-        a, b = count_polarities(ev, width, height)
-        n_on += a
-        n_off += b
-    return n_on, n_off
-
-
 def polarity_gains(n_on: np.ndarray, n_off: np.ndarray, cfg: BalanceConfig | None = None) -> PolarityGains:
     """Gains from per-pixel ON / OFF counts [P]: ``g+ = sqrt((N- + k) / (N+ + k))``, ``g- = 1 / g+``,
     clipped to ``[1 / max_gain, max_gain]``; a pixel without events (and ``k = 0``) gets 1."""
@@ -103,12 +91,13 @@ def polarity_gains(n_on: np.ndarray, n_off: np.ndarray, cfg: BalanceConfig | Non
     return PolarityGains(g, 1.0 / g)
 
 
-def signed_weights(events: Events, width: int, gains: PolarityGains | None) -> np.ndarray:
-    """Each event's signed step as float64 [N]: ``p`` itself without gains, else ``+g+`` / ``-g-`` of its pixel."""
+def signed_weights(p: np.ndarray, idx: np.ndarray, gains: PolarityGains | None) -> np.ndarray:
+    """Each event's signed step as float64 [N] from its polarity ``p`` [N] and flat pixel index ``idx``
+    [N] (``y * width + x``, which the caller has already): ``p`` itself without gains, else ``+g+`` /
+    ``-g-`` of its pixel."""
     if gains is None:
-        return events.p.astype(np.float64)
-    idx = events.y.astype(np.int64) * int(width) + events.x.astype(np.int64)
-    return np.where(events.p > 0, gains.on[idx], -gains.off[idx])
+        return p.astype(np.float64)
+    return np.where(p > 0, gains.on[idx], -gains.off[idx])
 
 
 def summary(gains: PolarityGains | None, cfg: BalanceConfig) -> dict | None:

@@ -81,7 +81,7 @@ class HighPassFilter:
         if int(events.x.max()) >= self.width or int(events.y.max()) >= self.height:
             raise InputError(f"events fall outside the {self.width}x{self.height} sensor")
         idx = events.y.astype(np.int64) * self.width + events.x.astype(np.int64)
-        p = signed_weights(events, self.width, self.gains)
+        p = signed_weights(events.p, idx, self.gains)
         _hpf_kernel(self.L, self.t_last, idx, events.t.astype(np.float64), p, self.alpha, self.contrast)
 
     def log_estimate(self, t_us: int) -> np.ndarray:

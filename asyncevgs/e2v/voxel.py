@@ -45,10 +45,10 @@ def events_to_voxel(
         span = t[-1] - t[0]
         # E2VID divides by (tN - t0) and uses 1 when it is 0 (all events at one instant -> bin 0)
         ts = (num_bins - 1) * (t - t[0]) / (span if span > 0 else 1.0)
-        p = signed_weights(events, width, gains)
+        pix = y * width + x
+        p = signed_weights(events.p, pix, gains)
         ti = np.floor(ts).astype(np.int64)
         dt = ts - ti
-        pix = y * width + x
         left = ti < num_bins
         grid += np.bincount(ti[left] * height * width + pix[left], weights=(p * (1.0 - dt))[left], minlength=grid.size)
         right = (ti + 1) < num_bins

@@ -56,8 +56,9 @@ def test_counts_per_pixel_and_in_the_stream_scan():
 def test_voxel_and_filter_weigh_events_by_their_pixels_gains():
     ev = _events([0, 0, 1, 1], [0, 0, 0, 0], [0, 10, 20, 30], [1, -1, 1, -1])
     g = PolarityGains(np.array([0.5, 2.0]), np.array([3.0, 0.25]))
-    assert signed_weights(ev, 2, g).tolist() == [0.5, -3.0, 2.0, -0.25]
-    assert signed_weights(ev, 2, None).tolist() == [1, -1, 1, -1]
+    idx = ev.y.astype(np.int64) * 2 + ev.x
+    assert signed_weights(ev.p, idx, g).tolist() == [0.5, -3.0, 2.0, -0.25]
+    assert signed_weights(ev.p, idx, None).tolist() == [1, -1, 1, -1]
     plain = events_to_voxel(ev, 2, 2, 1, normalize=False)
     ones = events_to_voxel(ev, 2, 2, 1, normalize=False, gains=PolarityGains(np.ones(2), np.ones(2)))
     np.testing.assert_array_equal(plain, ones)
