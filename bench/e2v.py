@@ -55,10 +55,11 @@ from asyncevgs.e2v.fusion import FusionConfig  # noqa: E402
 from asyncevgs.e2v.hpf import HighPassFilter  # noqa: E402
 from asyncevgs.e2v.inputs import model_input_for  # noqa: E402
 from asyncevgs.e2v.metrics import affine_fit, ssim, to_display  # noqa: E402
-from asyncevgs.e2v.run import E2VRunConfig, check_config  # noqa: E402
+from asyncevgs.e2v.run import E2VRunConfig, check_config, resolve_precision  # noqa: E402
 from asyncevgs.e2v.training.data import SequenceConfig, make_sequence  # noqa: E402
 from asyncevgs.events import open_events  # noqa: E402
 from asyncevgs.events.base import Events  # noqa: E402
+from asyncevgs.sysinfo import cpu_isa  # noqa: E402
 
 RESULTS = REPO / "bench" / "results"
 CUTOFFS_HZ = (0.0, 0.1, 0.3, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
@@ -96,6 +97,7 @@ class Args:
     sections: str = "synth,scenes,scenes3d,real,speed"  # which parts to run
     noise: str = "clean,realistic"  # noise presets of the simulated sections
     balance: str = "auto"  # learned: e2v run's --balance (auto | on | off; asyncevgs/e2v/balance.py)
+    precision: str = "auto"  # learned: e2v run's --precision (auto: bf16 where the CPU has it natively | fp32 | bf16)
     name: str = "e2v"  # results file: bench/results/NAME.json
     regenerate: bool = False  # re-simulate the held-out 3D scenes even when cached
 
@@ -392,7 +394,7 @@ def main(args: Args) -> int:
     learned = E2VRunConfig(method="learned", network="auto" if args.gate else "general", general_weights=args.weights,
                            clean_weights=args.clean_weights, clean_flips=args.clean_flips,
                            clean_fusion=FusionConfig(weight=args.clean_fusion), threads=args.threads, progress=False,
-                           balance=BalanceConfig(mode=args.balance))  # fmt: skip
+                           balance=BalanceConfig(mode=args.balance), precision=args.precision)  # fmt: skip
     check_config(learned)
     sections = set(args.sections.split(","))
     n_seq = 3 if args.quick else args.sequences
@@ -401,7 +403,10 @@ def main(args: Args) -> int:
         "weights": str(args.weights),
         "clean_weights": str(args.clean_weights) if args.gate else None,
         "args": {k: str(v) for k, v in vars(args).items()},
+        "isa": cpu_isa(),
+        "precision": resolve_precision(learned.precision),  # the network's arithmetic on this CPU
     }
+    print(f"ISA {report['isa']}, network precision {report['precision']}", file=sys.stderr, flush=True)
     t0 = time.time()
     for noise in args.noise.split(","):
         if noise not in ("clean", "realistic"):

@@ -45,6 +45,8 @@ class Run:
     balance_prior: float = 20.0
     """--balance: pseudo-events added to both polarities' counts (pixels with few events keep weights near 1)"""
     hpf_cutoff_hz: float = 5.0  # hpf method: cutoff frequency in Hz (alpha = 2 pi f rad/s)
+    precision: Literal["auto", "fp32", "bf16"] = "auto"
+    """the network's arithmetic: auto: bf16 where the CPU computes it natively (AVX512_BF16 / AMX: ~1.6x, frames equal to ~1e-3), else fp32; bf16 elsewhere is emulated and slower"""
     threads: int = 2  # torch CPU threads
     seed: int = 0  # no randomness is used; kept for the uniform interface
 
@@ -61,13 +63,14 @@ class Run:
                 clean_fusion=FusionConfig(weight=self.clean_fusion), num_frames=self.num_frames, times_us=self.times_us, window_us=self.window_us,
                 events_per_window=self.events_per_window, fine_windows=self.fine_windows, far_windows=self.far_windows,
                 merge_factor=self.merge_factor, ensemble_windows=self.ensemble_windows, width=self.width, height=self.height, preprocess=self.preprocess,
-                hpf_cutoff_hz=self.hpf_cutoff_hz, threads=self.threads,
+                hpf_cutoff_hz=self.hpf_cutoff_hz, precision=self.precision, threads=self.threads,
                 balance=BalanceConfig(mode=self.balance, prior_events=self.balance_prior),
             ),
         )  # fmt: skip
         net = f", {summary['network']} network" if summary["network"] else ""
         net += f" + {summary['fusion']['cutoff_hz']:g} Hz filter fused" if summary["fusion"] else ""
         net += ", polarity-balanced" if summary["balance"] else ""
+        net += ", bf16" if summary.get("precision") == "bf16" else ""
         print(
             f"wrote {summary['num_frames']} frames to {self.out} ({summary['frames_per_second']:.1f} frames/s, {summary['windows']} windows{net})"
         )

@@ -72,6 +72,7 @@ from asyncevgs.fileio import write_image, write_json
 
 Method = Literal["learned", "hpf", "checkpoint"]
 Network = Literal["auto", "general", "clean"]
+Precision = Literal["auto", "fp32", "bf16"]
 
 
 @dataclass
@@ -107,6 +108,9 @@ class E2VRunConfig:
     preprocess_cfg: PreprocessConfig = field(default_factory=PreprocessConfig)
     hpf_cutoff_hz: float = 5.0  # hpf cutoff (alpha = 2 pi f rad/s)
     hpf_contrast: float | None = None  # hpf per-event log step; None: the scene's threshold, else 0.2
+    # the network's arithmetic: bf16 autocast (demo scene, AVX512_BF16: 1.6x the speed, frames equal to
+    # SSIM 0.9998), fp32, or auto: bf16 where the CPU computes it natively (sysinfo.has_native_bf16), else fp32
+    precision: Precision = "auto"
     threads: int = 2  # torch CPU threads
     progress: bool = True  # tqdm bar on stderr
 
@@ -115,6 +119,17 @@ class E2VRunConfig:
         all but ``threads`` and ``progress`` (how it runs, not what it writes)."""
         d = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("threads", "progress")}
         return json.dumps(d, sort_keys=True, default=str)
+
+
+def resolve_precision(p: Precision) -> Literal["fp32", "bf16"]:
+    """``auto`` -> bf16 where the CPU has native bf16, else fp32; the others as they are."""
+    if p not in ("auto", "fp32", "bf16"):
+        raise InputError(f"unknown --precision {p!r} (auto | fp32 | bf16)")
+    if p == "auto":
+        from asyncevgs.sysinfo import has_native_bf16
+
+        return "bf16" if has_native_bf16() else "fp32"
+    return p
 
 
 def _resolve_input(inp: Path, cfg: E2VRunConfig) -> tuple[Path, SensorSize, int | None, float | None]:
@@ -202,6 +217,7 @@ def check_config(cfg: E2VRunConfig) -> None:
         raise InputError(f"--merge-factor must be >= 1, got {cfg.merge_factor}")
     if cfg.ensemble_windows is not None and cfg.ensemble_windows < 0:
         raise InputError(f"--ensemble-windows must be >= 0 (or None: every fine window), got {cfg.ensemble_windows}")
+    resolve_precision(cfg.precision)
     cfg.clean_fusion.check()
     cfg.balance.check()
 
@@ -278,7 +294,8 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
         if cfg.method == "learned" and which == "clean" and cfg.clean_fusion.weight > 0:
             fc = cfg.clean_fusion
             fusion = HighPassFilter(W, H, fc.cutoff_hz, fc.contrast if fc.contrast is not None else c_scene, t_init, gains)
-        recon = NetworkReconstructor(model, W, H, t_init, fusion, cfg.clean_fusion.weight, gains)
+        bf16 = resolve_precision(cfg.precision) == "bf16"
+        recon = NetworkReconstructor(model, W, H, t_init, fusion, cfg.clean_fusion.weight, gains, bf16)
     if times is not None:
         steps = time_steps(chunks(), times, sc.counts, spec.events_per_window, t_first)
     else:
@@ -303,6 +320,7 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
         },
         "hpf": {"cutoff_hz": cfg.hpf_cutoff_hz, "contrast": hpf.contrast} if hpf is not None else None,
         "balance": balance_summary(gains, cfg.balance),
+        "precision": None if cfg.method == "hpf" else resolve_precision(cfg.precision),
     }
     return E2VStream(
         reconstruct_stream(steps, recon, on_window), n_windows, which if cfg.method == "learned" else None, gate, meta
@@ -379,6 +397,7 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         "windows": {**m["windows"], "count": windows},
         "hpf": m["hpf"],
         "balance": m["balance"],
+        "precision": m["precision"],
         "preprocess": dataclasses.asdict(cfg.preprocess_cfg) if cfg.preprocess else None,
         "frames": [{"file": e["file"], **{kk: vv for kk, vv in e.items() if kk != "file"}} for e in entries],
     }
@@ -392,6 +411,7 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         "network": st.network,
         "fusion": meta["fusion"],
         "balance": meta["balance"],
+        "precision": meta["precision"],
         "width": W,
         "height": H,
         "size_source": size.source,

@@ -261,11 +261,12 @@ class NetworkReconstructor:
     reads mid-gray (0.5). Images are the network's values, not clipped. Steps of kind "coarse" run a
     mirror ensemble's unflipped copy only (``FlipEnsemble.plain``); "filters" steps feed the events to
     the input filters and the fused filter only. ``gains``: per-pixel polarity weights of the network's
-    input (``balance.py``; the fused filter carries its own)."""
+    input (``balance.py``; the fused filter carries its own). ``bf16``: the network runs under bf16
+    autocast (CPUs with native bf16: ~1.6x; its images come back as float32)."""
 
     def __init__(self, model: torch.nn.Module, width: int, height: int, t_init: int = 0,
                  fusion: HighPassFilter | None = None, fusion_weight: float = 0.0,
-                 gains: PolarityGains | None = None):  # fmt: skip
+                 gains: PolarityGains | None = None, bf16: bool = False):  # fmt: skip
         # channels-last weights (converted in place: the caller's model too), inputs and states:
         # ~1.2x faster on CPU (oneDNN), images equal to ~1e-7
         self.model = model.eval().to(memory_format=torch.channels_last)
@@ -274,14 +275,18 @@ class NetworkReconstructor:
         self.pred: torch.Tensor | None = None
         self.blank = np.full((height, width), 0.5, np.float32)
         self.fusion, self.fusion_weight = fusion, float(fusion_weight)
+        self.bf16 = bool(bf16)
 
     def feed(self, events: Events, t_in: int, kind: StepKind = "fine") -> None:
         if kind == "filters":
             self.mk.advance(events)
         else:
             run = self.model.plain if kind == "coarse" and isinstance(self.model, FlipEnsemble) else self.model
-            with torch.inference_mode():
-                self.pred, self.state = run(self.mk(events, t_in).contiguous(memory_format=torch.channels_last), self.state)
+            x = self.mk(events, t_in).contiguous(memory_format=torch.channels_last)
+            with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+                self.pred, self.state = run(x, self.state)
+            if self.pred.dtype != torch.float32:
+                self.pred = self.pred.float()
         if self.fusion is not None:
             self.fusion.update(events)  # every window, read out or not: the filter's state must follow the stream
 

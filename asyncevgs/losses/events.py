@@ -5,6 +5,12 @@
 over pairs of event-view times, with I the gray render (0.2989 R + 0.5870 G + 0.1140 B; gray
 renders pass through), log(I + 1e-6), c the contrast threshold (the scene's, 0.2 when unknown) and
 sum E the signed per-pixel event count in [t_s, t_e). The mean runs over pairs and pixels.
+
+An event pixel responds to the log of *linear* intensity, while the renders are fit to the RGB
+camera's display-encoded frames (a phone's sRGB-like curve, display ~ linear ** (1 / 2.2)). With
+``gamma`` the renders are linearised first, I = gray(render ** gamma): the log change then has the
+events' scale. ``gamma = 1`` is the paper's formula (log of the render as it is), which asks a
+display-space render for a log change ``gamma`` times too large.
 """
 
 from __future__ import annotations
@@ -35,22 +41,33 @@ def event_loss(
     event_counts: Tensor,
     contrast: float | Tensor = DEFAULT_CONTRAST,
     mask: Tensor | None = None,
+    gamma: float = 1.0,
+    eps: float = LOG_EPS,
 ) -> Tensor:
     """L_evs for a batch of event-view pairs; a scalar.
 
-    render_start, render_end: [B, H, W, C] renders (C = 3 or 1, linear, >= 0) at t_s and t_e;
+    render_start, render_end: [B, H, W, C] renders (C = 3 or 1; linear, or display-encoded with ``gamma``) at t_s and t_e;
     event_counts: [B, H, W] signed event counts (ON - OFF) in [t_s, t_e); contrast: c, a float or a
-    0-d tensor (to learn it); mask: optional [B, H, W] weights (e.g. 0 outside the sensor's valid area).
-    The mean of the squared residual over pairs and (weighted) pixels.
+    0-d tensor (to learn it); mask: optional [B, H, W] weights (e.g. 0 outside the sensor's valid area);
+    gamma: the renders' response exponent (each channel is raised to it before the gray conversion; 1: as
+    they are); eps: the offset of the log. The mean of the squared residual over pairs and (weighted) pixels.
     """
     s = check_shape("render_start", render_start, ("B", "H", "W", "C"))
     check_shape("render_end", render_end, (s["B"], s["H"], s["W"], s["C"]))
     check_shape("event_counts", event_counts, (s["B"], s["H"], s["W"]))
     if not isinstance(contrast, Tensor) and not contrast > 0:
         raise InputError(f"event_loss: contrast must be > 0, got {contrast!r}")
-    # renders are unclamped (SH colours can undershoot): clamp at 0 so that the log is defined
-    ls = torch.log(to_gray(render_start)[..., 0].clamp_min(0) + LOG_EPS)
-    le = torch.log(to_gray(render_end)[..., 0].clamp_min(0) + LOG_EPS)
+    if not gamma > 0 or not eps > 0:
+        raise InputError(f"event_loss: gamma and eps must be > 0, got {gamma!r} and {eps!r}")
+
+    def log_linear(render: Tensor) -> Tensor:
+        # renders are unclamped (SH colours can undershoot): clamp at 0 so that the power and the log are defined
+        x = render.clamp_min(0)
+        if gamma != 1.0:
+            x = x**gamma
+        return torch.log(to_gray(x)[..., 0] + eps)
+
+    ls, le = log_linear(render_start), log_linear(render_end)
     r = le - ls - contrast * event_counts.to(ls.dtype)
     if mask is None:
         return (r * r).mean()

@@ -73,6 +73,15 @@ class Train:
     0.2 when unknown)."""
     learn_contrast: bool = False
     """lsenerf / ours: learn c (starting from the value above)."""
+    evs_gamma: float | None = None
+    """lsenerf / ours: L_evs takes the log of render ** gamma (event pixels see linear light, the renders are fit
+    to display-encoded frames). Default 2.2, a phone's sRGB-like curve; 1 is the paper's formula."""
+    evs_eps: float | None = None
+    """lsenerf / ours: the offset of L_evs's log(I + eps) (default 1e-6)."""
+    densify_from_events: bool = False
+    """lsenerf / ours: the event renders' gradients also drive densification, each as a camera of its own
+    (default: the RGB views' only; with them, the event renders' small gradients dilute gsplat's per-camera average
+    and lsenerf grew a third fewer Gaussians)."""
     device: Literal["cpu", "cuda"] | None = None
     """Override the preset's device."""
     motion: Literal["synthetic", "real"] = "real"
@@ -97,8 +106,14 @@ class Train:
         used = [k for k, v in flags.items() if v]
         if used and not self.method.startswith("ours"):
             raise InputError(f"--{used[0].replace('_', '-')} is an ablation of ours, not of {self.method}")
-        if (self.contrast is not None or self.learn_contrast) and not is_event_method(self.method):
-            raise InputError(f"--contrast / --learn-contrast need an event method (lsenerf, ours), not {self.method}")
+        evs = {"contrast": self.contrast, "evs_gamma": self.evs_gamma, "evs_eps": self.evs_eps}
+        given = [k for k, v in evs.items() if v is not None]
+        given += [k for k in ("learn_contrast", "densify_from_events") if getattr(self, k)]
+        if given and not is_event_method(self.method):
+            raise InputError(f"--{given[0].replace('_', '-')} needs an event method (lsenerf, ours), not {self.method}")
+        bad = [k for k, v in evs.items() if v is not None and not v > 0]
+        if bad:
+            raise InputError(f"--{bad[0].replace('_', '-')} must be > 0, got {evs[bad[0]]}")
         zero = {k: 0.0 for k, on in (("reg_r", self.no_reg_r), ("struct", self.no_struct), ("reg_e", self.no_reg_e)) if on}
         s2 = dataclasses.replace(
             s2,
@@ -106,6 +121,9 @@ class Train:
             pose_opt=s2.pose_opt and not self.no_pose_opt,
             learn_contrast=self.learn_contrast,
             contrast=self.contrast if self.contrast is not None else s2.contrast,
+            evs_gamma=self.evs_gamma if self.evs_gamma is not None else s2.evs_gamma,
+            evs_eps=self.evs_eps if self.evs_eps is not None else s2.evs_eps,
+            densify_from_events=self.densify_from_events or s2.densify_from_events,
         )
         cfg = dataclasses.replace(
             cfg, seed=self.seed, threads=self.threads, stage2=s2, deblur=dataclasses.replace(cfg.deblur, motion=self.motion)

@@ -140,11 +140,20 @@ class Stage2Config:
     contrast: float | None = None  # c of L_evs; None: the scene's event_camera.contrast_threshold, 0.2 if unknown
     learn_contrast: bool = False  # optimise c (log-parametrised, Adam) instead of keeping it fixed
     contrast_lr: float = 1e-3  # Adam lr of log c when learnt
+    # L_evs linearises the renders (fit to display-encoded RGB frames) as render ** evs_gamma before the log: event
+    # pixels see linear light. 2.2: a phone's sRGB-like curve (the simulator's RGB camera); 1: the paper's formula
+    evs_gamma: float = 2.2
+    evs_eps: float = 1e-6  # the offset of L_evs's log(I + eps) (SPEC's 1e-6)
     pose_opt: bool = True  # refine every RGB and event view's pose (gsplat's 9-D delta)
     # Adam lr of the pose deltas (gsplat simple_trainer's). On room's cpu preset 3.3e-4 (scaled to 900 steps from
     # 30k) cost 0.5 dB against no refinement and raised the RGB rotation error from 0.27 to 0.36 deg
     pose_lr: float = 1e-5
     pose_reg: float = 1e-6  # Adam weight decay of the pose deltas (gsplat's pose_opt_reg)
+    # densification's gradient statistics from the RGB views only (False), or also from each event render as a camera
+    # of its own (True). gsplat averages a Gaussian's screen-space gradient over the cameras that see it; an event
+    # render whose loss is small adds a near-zero sample. On desk (session 19, cpu preset, rig poses) lsenerf then
+    # grew 12.8k Gaussians instead of 19.5k and scored 22.12 dB; RGB-only statistics: 24.13 dB. ours 25.18 -> 25.52
+    densify_from_events: bool = False
     event_pairs_per_step: int = 1  # consecutive event-view pairs per step (2 event renders each, both get every term)
     reg_blur_sigma: float = 2.0  # g of L_reg-r: Gaussian blur sigma in training pixels (the paper leaves it open)
     struct_dilation: int = 0  # W: max-pool dilation kernel (0: none)

@@ -7,14 +7,15 @@ dict -> one optimiser step of Gaussians, deblur MLP, pose deltas (and c when lea
 - RGB view: the deblur MLP's N sub-frame renders (L_blur) and, for L_reg-r, the sharp render at
   the view's own (refined) pose.
 - Event pair (k, k+1): both views rendered in colour at the event camera's K and size; L_evs on
-  their gray renders with the signed counts of [t_k, t_k+1); L_struct and L_reg-e on both renders
+  their linearised gray renders (``evs_gamma``) with the signed counts of [t_k, t_k+1); L_struct and L_reg-e on both renders
   (L_reg-e against G_ref, the frozen Stage 1 model, rendered at the same pose without gradient).
 - Every term is built lazily: a term with weight 0 renders nothing and has exactly zero gradient
   (``lsenerf`` = blur + evs, no G_ref, no pose refinement).
-- Densification sees each camera of the step as gsplat sees a batch of cameras: the RGB view's
-  renders (sub-frames and own pose) as one camera (their screen-space gradients summed, as for
-  deblurgs), each event render as another; a Gaussian's mean gradient norm is averaged over the
-  cameras that see it. Event renders of another size than the RGB views' do not vote for growth.
+- Densification's statistics come from the RGB view's renders (sub-frames and own pose) as one
+  camera (their screen-space gradients summed, as for deblurgs). With ``densify_from_events`` each
+  event render of the RGB views' size is another camera, as gsplat sees a batch; a Gaussian's mean
+  gradient norm is then averaged over the cameras that see it, and event renders with small losses
+  pull it down (lsenerf grew a third fewer Gaussians that way), so it is off by default.
 """
 
 from __future__ import annotations
@@ -185,7 +186,7 @@ class EventTrainer(Trainer):
                     img, info = self.render(vm, ev.Ks[k], ev.width, ev.height, sh_degree)
                     imgs.append(img)
                     vms.append(vm)
-                    if (ev.width, ev.height) == (v.width, v.height):
+                    if cfg.stage2.densify_from_events and (ev.width, ev.height) == (v.width, v.height):
                         event_infos.append(info)
                 memo["ev"] = (torch.cat(imgs), torch.stack(vms), ids)
             return memo["ev"]
@@ -193,7 +194,7 @@ class EventTrainer(Trainer):
         def l_evs() -> Tensor:
             imgs, _, _ = event_renders()
             counts = torch.stack([ev.pair_counts(k) for k in pairs]).to(self.device)
-            return event_loss(imgs[:per], imgs[per:], counts, self.contrast)
+            return event_loss(imgs[:per], imgs[per:], counts, self.contrast, gamma=cfg.stage2.evs_gamma, eps=cfg.stage2.evs_eps)
 
         def l_struct() -> Tensor:
             imgs, _, ids = event_renders()

@@ -187,3 +187,23 @@ def test_the_default_schedule_is_recorded_and_the_filter_reads_every_window() ->
         assert (w["fine_windows"], w["far_windows"], w["merge_factor"]) == (8, "merge", 16)
     hpf = reconstruct_as_run(q.events, W, H, times, 0.2, E2VRunConfig(method="hpf"))
     assert hpf.meta["windows"]["fine_windows"] is None  # the filter reads every event anyway
+
+
+def test_bf16_inference_follows_fp32_and_is_recorded(monkeypatch) -> None:
+    from asyncevgs.e2v import run as e2v_run
+
+    q = make_sequence(5, SequenceConfig(width=W, height=H, num_windows=10, noise="clean"), "heldout")
+    times = q.t_end_us[[4, 9]]
+    cfg = E2VRunConfig(network="general", events_per_window=60)
+    fp32 = reconstruct_as_run(q.events, W, H, times, 0.2, dataclasses.replace(cfg, precision="fp32"))
+    bf16 = reconstruct_as_run(q.events, W, H, times, 0.2, dataclasses.replace(cfg, precision="bf16"))
+    assert fp32.meta["precision"] == "fp32" and bf16.meta["precision"] == "bf16"
+    assert bf16.images.dtype == fp32.images.dtype == np.float32
+    assert not np.array_equal(bf16.images, fp32.images)  # bf16 did run
+    assert np.abs(bf16.images - fp32.images).max() < 0.03  # ... and follows the float32 images
+    # auto: bf16 only where the CPU computes it natively
+    for native, want in ((True, "bf16"), (False, "fp32")):
+        monkeypatch.setattr("asyncevgs.sysinfo.has_native_bf16", lambda n=native: n)
+        assert e2v_run.resolve_precision("auto") == want
+    with pytest.raises(InputError, match="precision"):
+        check_config(E2VRunConfig(precision="fp16"))  # type: ignore[arg-type]

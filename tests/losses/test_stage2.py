@@ -88,6 +88,27 @@ def test_event_loss_is_zero_for_consistent_renders_and_its_gradient_points_the_r
     assert learn.grad is not None and learn.grad < 0  # c too small: raising it lowers the loss
 
 
+def test_event_loss_with_gamma_compares_the_linearised_renders_with_the_events():
+    # events fire on linear light; the renders are display-encoded (display = linear ** (1 / 2.2))
+    torch.manual_seed(1)
+    lin_s = 0.05 + 0.5 * torch.rand(2, 8, 10, 1, dtype=torch.float64)
+    counts = torch.randint(-3, 4, (2, 8, 10)).double()
+    c, g = 0.2, 2.2
+    lin_e = lin_s * torch.exp(c * counts)[..., None]
+    disp_s, disp_e = lin_s ** (1 / g), lin_e ** (1 / g)
+    assert event_loss(disp_s, disp_e, counts, c, gamma=g, eps=1e-12) < 1e-12
+    # the paper's formula on display-space renders sees a log change 1 / gamma of the events' and is far off
+    assert event_loss(disp_s, disp_e, counts, c, eps=1e-12) > 0.1 * (c * counts).pow(2).mean()
+    # colour renders: each channel is linearised before the gray conversion
+    rgb_s = disp_s.repeat(1, 1, 1, 3)
+    assert torch.allclose(
+        event_loss(rgb_s, disp_e.repeat(1, 1, 1, 3), counts, c, gamma=g), event_loss(disp_s, disp_e, counts, c, gamma=g)
+    )
+    for bad in ({"gamma": 0.0}, {"eps": -1.0}):
+        with pytest.raises(InputError, match="gamma and eps"):
+            event_loss(disp_s, disp_e, counts, c, **bad)
+
+
 def test_reg_e_is_zero_when_the_model_equals_g_ref_and_reg_r_when_consistent():
     r = torch.rand(1, 12, 16, 3, requires_grad=True)
     assert reg_event_loss(r, r.detach().clone()) == 0

@@ -288,3 +288,40 @@ def test_ours_without_event_views_is_refused_before_stage1(toy_scene: Path, toy_
     with pytest.raises(InputError, match="event views"):
         train_run(toy_scene, toy_poses, tmp_path / "r", _cfg("ours"), progress=False, tensorboard=False)
     assert not (tmp_path / "r").exists()  # nothing trained, nothing written
+
+
+@pytest.mark.parametrize("densify", [True, False])
+def test_event_renders_feed_the_densification_only_when_asked(event_scene, tmp_path: Path, densify: bool) -> None:
+    # an event render whose loss is small adds a camera with a near-zero gradient to gsplat's per-camera
+    # average: lsenerf's Gaussians then grew to 12.8k instead of 19.5k on desk (bench/quality.py, session 18)
+    from asyncevgs.train.run import load_event_data, load_training_data, make_trainer
+
+    scene_dir, poses_dir = event_scene
+    cfg = _cfg("lsenerf")
+    cfg = dataclasses.replace(cfg, stage2=dataclasses.replace(cfg.stage2, densify_from_events=densify))
+    trainer, _ = make_trainer(
+        cfg, load_training_data(scene_dir, poses_dir, cfg), load_event_data(scene_dir, poses_dir, cfg), tmp_path
+    )
+    total, _, infos = trainer.losses(0, 0)
+    total.backward()
+    info = trainer.strategy_info(infos)
+    n_rgb = trainer._n_rgb_infos
+    assert (trainer.events.width, trainer.events.height) == (trainer.views.width, trainer.views.height)
+    assert len(infos) == n_rgb + (2 if densify else 0)
+    assert info["means2d"].shape[0] == 1 + (2 if densify else 0)
+
+
+def test_train_cli_sets_the_event_loss_options_of_event_methods_only(tmp_path: Path) -> None:
+    from asyncevgs.train.cli import Train
+
+    base = dict(scene=tmp_path, poses=tmp_path, out=tmp_path / "run")
+    s2 = Train(**base, method="ours", evs_gamma=1.0, evs_eps=1e-3, densify_from_events=True).config().stage2
+    assert (s2.evs_gamma, s2.evs_eps, s2.densify_from_events) == (1.0, 1e-3, True)
+    d = Train(**base, method="lsenerf").config().stage2
+    assert (d.evs_gamma, d.evs_eps, d.densify_from_events) == (2.2, 1e-6, False)
+    with pytest.raises(InputError, match="--evs-gamma needs an event method"):
+        Train(**base, method="deblurgs", evs_gamma=2.0).config()
+    with pytest.raises(InputError, match="--densify-from-events needs an event method"):
+        Train(**base, method="3dgs", densify_from_events=True).config()
+    with pytest.raises(InputError, match="--evs-eps must be > 0"):
+        Train(**base, method="ours", evs_eps=0.0).config()
