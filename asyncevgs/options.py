@@ -53,6 +53,8 @@ RULES: dict[str, tuple[float, bool, float | None]] = {
     "rgb_scale": _POSITIVE,
     "flow_px": _POSITIVE,
     "contrast": _POSITIVE,
+    "evs_gamma": _POSITIVE,  # train: L_evs linearises render ** gamma
+    "evs_eps": _POSITIVE,  # train: the offset of L_evs's log
     "hpf_cutoff_hz": _POSITIVE,
     "severity": _NON_NEGATIVE,
     "refine": _NON_NEGATIVE,  # 0: off

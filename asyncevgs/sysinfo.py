@@ -6,11 +6,21 @@ import platform
 from pathlib import Path
 
 
+def parse_cpu_flags(cpuinfo: str) -> frozenset[str]:
+    """The feature flags of /proc/cpuinfo's text: its first line named exactly ``flags`` (x86; empty if none)."""
+    for line in cpuinfo.splitlines():
+        name, sep, value = line.partition(":")
+        if sep and name.strip() == "flags":
+            return frozenset(value.split())
+    return frozenset()
+
+
 def cpu_flags() -> frozenset[str]:
-    """The CPU's feature flags from /proc/cpuinfo (empty where there is none: not Linux)."""
+    """The x86 CPU's feature flags from /proc/cpuinfo (empty where there are none: not Linux, or not x86:
+    an ARM CPU's ``Features`` are not read, so its bf16 goes undetected)."""
     try:
-        return frozenset(Path("/proc/cpuinfo").read_text().split("flags", 2)[1].split("\n", 1)[0].split(":", 1)[-1].split())
-    except (OSError, IndexError):
+        return parse_cpu_flags(Path("/proc/cpuinfo").read_text())
+    except OSError:
         return frozenset()
 
 

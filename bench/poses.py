@@ -55,11 +55,14 @@ def e2v_frames(scene: Path, out: Path, n: int, method: str, extra: tuple[str, ..
     t0 = time.perf_counter()
     opts = ["--num-frames", str(n), *(["--method", "hpf"] if method == "hpf" else []), *extra]
     ev = load_scene(scene).events
+    # the bench pins the network to fp32: its rows then compare across CPUs (bf16, e2v run's default where
+    # the CPU has it, moves the held-out SSIM by 2e-4 but would change every frame and so the poses)
     key = {"options": opts, "events": [ev.name, ev.stat().st_size, ev.stat().st_mtime_ns],
-           "defaults": E2VRunConfig().to_json()}  # fmt: skip
+           "defaults": E2VRunConfig(precision="fp32").to_json()}  # fmt: skip
     stamp = out / "bench_key.json"
     if not (out / "frames.json").is_file() or not stamp.is_file() or json.loads(stamp.read_text()) != key:
-        cmd = [str(Path(sys.executable).parent / "asyncevgs"), "e2v", "run", str(scene), "--out", str(out), *opts]
+        cmd = [str(Path(sys.executable).parent / "asyncevgs"), "e2v", "run", str(scene), "--out", str(out), *opts,
+               *([] if method == "hpf" else ["--precision", "fp32"])]  # fmt: skip
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         write_json(stamp, key)
     return out, time.perf_counter() - t0

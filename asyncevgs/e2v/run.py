@@ -108,16 +108,20 @@ class E2VRunConfig:
     preprocess_cfg: PreprocessConfig = field(default_factory=PreprocessConfig)
     hpf_cutoff_hz: float = 5.0  # hpf cutoff (alpha = 2 pi f rad/s)
     hpf_contrast: float | None = None  # hpf per-event log step; None: the scene's threshold, else 0.2
-    # the network's arithmetic: bf16 autocast (demo scene, AVX512_BF16: 1.6x the speed, frames equal to
-    # SSIM 0.9998), fp32, or auto: bf16 where the CPU computes it natively (sysinfo.has_native_bf16), else fp32
+    # the network's arithmetic: bf16 autocast (AVX512_BF16, 320x180: 1.4-1.6x the speed, held-out SSIM -0.0002;
+    # at 160x90 no faster), fp32, or auto: bf16 where the CPU computes it natively (sysinfo.has_native_bf16), else fp32
     precision: Precision = "auto"
     threads: int = 2  # torch CPU threads
     progress: bool = True  # tqdm bar on stderr
 
     def to_json(self) -> str:
         """The options that decide the frames, as JSON (for caches keyed on what the stage computes):
-        all but ``threads`` and ``progress`` (how it runs, not what it writes)."""
-        d = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("threads", "progress")}
+        all but ``threads`` and ``progress`` (how it runs, not what it writes). ``precision`` enters
+        resolved for this CPU, and only where it is bf16 (fp32 frames keep the keys they had before the
+        option existed)."""
+        d = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("threads", "progress", "precision")}
+        if resolve_precision(self.precision) == "bf16":
+            d["precision"] = "bf16"
         return json.dumps(d, sort_keys=True, default=str)
 
 

@@ -262,7 +262,7 @@ class NetworkReconstructor:
     mirror ensemble's unflipped copy only (``FlipEnsemble.plain``); "filters" steps feed the events to
     the input filters and the fused filter only. ``gains``: per-pixel polarity weights of the network's
     input (``balance.py``; the fused filter carries its own). ``bf16``: the network runs under bf16
-    autocast (CPUs with native bf16: ~1.6x; its images come back as float32)."""
+    autocast (CPUs with native bf16: 1.4-1.6x at 320x180; its images come back as float32)."""
 
     def __init__(self, model: torch.nn.Module, width: int, height: int, t_init: int = 0,
                  fusion: HighPassFilter | None = None, fusion_weight: float = 0.0,

@@ -63,8 +63,8 @@ def event_loss(
     def log_linear(render: Tensor) -> Tensor:
         # renders are unclamped (SH colours can undershoot): clamp at 0 so that the power and the log are defined
         x = render.clamp_min(0)
-        if gamma != 1.0:
-            x = x**gamma
+        if gamma != 1.0:  # a positive floor: x ** gamma has an infinite slope at 0 for gamma < 1
+            x = x.clamp_min(1e-12) ** gamma
         return torch.log(to_gray(x)[..., 0] + eps)
 
     ls, le = log_linear(render_start), log_linear(render_end)

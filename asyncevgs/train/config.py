@@ -151,8 +151,10 @@ class Stage2Config:
     pose_reg: float = 1e-6  # Adam weight decay of the pose deltas (gsplat's pose_opt_reg)
     # densification's gradient statistics from the RGB views only (False), or also from each event render as a camera
     # of its own (True). gsplat averages a Gaussian's screen-space gradient over the cameras that see it; an event
-    # render whose loss is small adds a near-zero sample. On desk (session 19, cpu preset, rig poses) lsenerf then
-    # grew 12.8k Gaussians instead of 19.5k and scored 22.12 dB; RGB-only statistics: 24.13 dB. ours 25.18 -> 25.52
+    # render whose loss is small adds a near-zero sample. On desk (cpu preset, rig poses, L_evs with evs_gamma 2.2)
+    # lsenerf then grew 12.3k Gaussians instead of 19.5k and scored 22.12 dB; RGB-only statistics: 24.13 dB (session
+    # 19; session 18's row with both old choices: 12.8k, 21.45 dB). ours 25.18 -> 25.52. The paper preset keeps this
+    # and evs_gamma too: they depart from the paper's formula on purpose
     densify_from_events: bool = False
     event_pairs_per_step: int = 1  # consecutive event-view pairs per step (2 event renders each, both get every term)
     reg_blur_sigma: float = 2.0  # g of L_reg-r: Gaussian blur sigma in training pixels (the paper leaves it open)
@@ -355,6 +357,12 @@ def from_json(d: dict[str, Any]) -> TrainConfig:
     """Inverse of :meth:`TrainConfig.to_json`."""
     d = dict(d)
     s2 = dict(d.pop("stage2", {}) or {})
+    if is_event_method(str(d.get("method", ""))) and s2:
+        # written before session 19: L_evs on the renders as they were, event renders in densification
+        # (so that --resume of such a run refuses the new defaults instead of switching mid-run)
+        s2.setdefault("evs_gamma", 1.0)
+        s2.setdefault("evs_eps", 1e-6)
+        s2.setdefault("densify_from_events", True)
     weights = LossWeights(**s2.pop("weights", {}))
     return TrainConfig(
         lr=LRConfig(**d.pop("lr")),

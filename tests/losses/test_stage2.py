@@ -99,11 +99,17 @@ def test_event_loss_with_gamma_compares_the_linearised_renders_with_the_events()
     assert event_loss(disp_s, disp_e, counts, c, gamma=g, eps=1e-12) < 1e-12
     # the paper's formula on display-space renders sees a log change 1 / gamma of the events' and is far off
     assert event_loss(disp_s, disp_e, counts, c, eps=1e-12) > 0.1 * (c * counts).pow(2).mean()
-    # colour renders: each channel is linearised before the gray conversion
-    rgb_s = disp_s.repeat(1, 1, 1, 3)
-    assert torch.allclose(
-        event_loss(rgb_s, disp_e.repeat(1, 1, 1, 3), counts, c, gamma=g), event_loss(disp_s, disp_e, counts, c, gamma=g)
-    )
+    # colour renders: each channel is linearised before the gray conversion, gray(x ** g), not gray(x) ** g
+    tint = torch.tensor([1.0, 0.6, 0.3], dtype=torch.float64)
+    rgb_s, rgb_e = disp_s * tint, (disp_s * tint).flip(-1)
+    want = torch.log(to_gray(rgb_e**g)[..., 0] + 1e-6) - torch.log(to_gray(rgb_s**g)[..., 0] + 1e-6) - c * counts
+    assert torch.allclose(event_loss(rgb_s, rgb_e, counts, c, gamma=g), want.pow(2).mean())
+    wrong = torch.log(to_gray(rgb_e)[..., 0] ** g + 1e-6) - torch.log(to_gray(rgb_s)[..., 0] ** g + 1e-6) - c * counts
+    assert not torch.allclose(event_loss(rgb_s, rgb_e, counts, c, gamma=g), wrong.pow(2).mean())
+    # gamma < 1: a black pixel keeps a finite gradient
+    x = torch.zeros(1, 2, 2, 1, dtype=torch.float64, requires_grad=True)
+    event_loss(x, x + 0.5, torch.zeros(1, 2, 2, dtype=torch.float64), c, gamma=0.5).backward()
+    assert torch.isfinite(x.grad).all()
     for bad in ({"gamma": 0.0}, {"eps": -1.0}):
         with pytest.raises(InputError, match="gamma and eps"):
             event_loss(disp_s, disp_e, counts, c, **bad)

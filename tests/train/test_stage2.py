@@ -325,3 +325,25 @@ def test_train_cli_sets_the_event_loss_options_of_event_methods_only(tmp_path: P
         Train(**base, method="3dgs", densify_from_events=True).config()
     with pytest.raises(InputError, match="--evs-eps must be > 0"):
         Train(**base, method="ours", evs_eps=0.0).config()
+
+
+def test_configs_from_before_the_evs_options_keep_their_behaviour_and_refuse_a_resume(tmp_path: Path) -> None:
+    from asyncevgs.train.config import from_json
+    from asyncevgs.train.run import prepare_run_dir
+
+    for method in ("lsenerf", "ours"):
+        old = preset("cpu", method).to_json()
+        for k in ("evs_gamma", "evs_eps", "densify_from_events"):
+            del old["stage2"][k]
+        s2 = from_json(old).stage2
+        assert (s2.evs_gamma, s2.evs_eps, s2.densify_from_events) == (1.0, 1e-6, True)
+        run = tmp_path / method
+        run.mkdir()
+        (run / "config.json").write_text(json.dumps(old))
+        (run / "checkpoint.pt").write_bytes(b"")
+        with pytest.raises(InputError, match="differ: stage2"):
+            prepare_run_dir(run, preset("cpu", method), resume=True, overwrite=False)
+    # methods without event views are untouched (their stage2 block is unused)
+    d = preset("cpu", "deblurgs").to_json()
+    del d["stage2"]["evs_gamma"]
+    assert from_json(d) == preset("cpu", "deblurgs")
