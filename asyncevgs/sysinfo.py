@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import platform
 from pathlib import Path
 
@@ -15,6 +16,7 @@ def parse_cpu_flags(cpuinfo: str) -> frozenset[str]:
     return frozenset()
 
 
+@functools.cache
 def cpu_flags() -> frozenset[str]:
     """The x86 CPU's feature flags from /proc/cpuinfo (empty where there are none: not Linux, or not x86:
     an ARM CPU's ``Features`` are not read, so its bf16 goes undetected)."""

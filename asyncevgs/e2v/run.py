@@ -263,6 +263,7 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
     which, gate = _pick_network(cfg, chunks, W, H)
     model = None if cfg.method == "hpf" else _model_for(cfg, which)
     times = None if cfg.times_us is None else check_times(cfg.times_us)
+    precision = None if cfg.method == "hpf" else resolve_precision(cfg.precision)
     balance, gate = _balance_on(cfg, gate, chunks, W, H)
     # count, first and last time, the counts at the times and each pixel's ON / OFF counts
     sc = scan(chunks(), times, (W, H) if balance else None)
@@ -298,8 +299,7 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
         if cfg.method == "learned" and which == "clean" and cfg.clean_fusion.weight > 0:
             fc = cfg.clean_fusion
             fusion = HighPassFilter(W, H, fc.cutoff_hz, fc.contrast if fc.contrast is not None else c_scene, t_init, gains)
-        bf16 = resolve_precision(cfg.precision) == "bf16"
-        recon = NetworkReconstructor(model, W, H, t_init, fusion, cfg.clean_fusion.weight, gains, bf16)
+        recon = NetworkReconstructor(model, W, H, t_init, fusion, cfg.clean_fusion.weight, gains, precision == "bf16")
     if times is not None:
         steps = time_steps(chunks(), times, sc.counts, spec.events_per_window, t_first)
     else:
@@ -324,7 +324,7 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
         },
         "hpf": {"cutoff_hz": cfg.hpf_cutoff_hz, "contrast": hpf.contrast} if hpf is not None else None,
         "balance": balance_summary(gains, cfg.balance),
-        "precision": None if cfg.method == "hpf" else resolve_precision(cfg.precision),
+        "precision": precision,
     }
     return E2VStream(
         reconstruct_stream(steps, recon, on_window), n_windows, which if cfg.method == "learned" else None, gate, meta

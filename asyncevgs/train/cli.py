@@ -111,9 +111,6 @@ class Train:
         given += [k for k in ("learn_contrast", "densify_from_events") if getattr(self, k)]
         if given and not is_event_method(self.method):
             raise InputError(f"--{given[0].replace('_', '-')} needs an event method (lsenerf, ours), not {self.method}")
-        bad = [k for k, v in evs.items() if v is not None and not v > 0]
-        if bad:
-            raise InputError(f"--{bad[0].replace('_', '-')} must be > 0, got {evs[bad[0]]}")
         zero = {k: 0.0 for k, on in (("reg_r", self.no_reg_r), ("struct", self.no_struct), ("reg_e", self.no_reg_e)) if on}
         s2 = dataclasses.replace(
             s2,

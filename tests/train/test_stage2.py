@@ -323,8 +323,10 @@ def test_train_cli_sets_the_event_loss_options_of_event_methods_only(tmp_path: P
         Train(**base, method="deblurgs", evs_gamma=2.0).config()
     with pytest.raises(InputError, match="--densify-from-events needs an event method"):
         Train(**base, method="3dgs", densify_from_events=True).config()
-    with pytest.raises(InputError, match="--evs-eps must be > 0"):
-        Train(**base, method="ours", evs_eps=0.0).config()
+    from asyncevgs.options import check_options
+
+    with pytest.raises(InputError, match="--evs-eps must be a positive number"):  # checked before any work
+        check_options(Train(**base, method="ours", evs_eps=0.0))
 
 
 def test_configs_from_before_the_evs_options_keep_their_behaviour_and_refuse_a_resume(tmp_path: Path) -> None:
