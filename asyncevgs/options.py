@@ -55,6 +55,7 @@ RULES: dict[str, tuple[float, bool, float | None]] = {
     "contrast": _POSITIVE,
     "evs_gamma": _POSITIVE,  # train: L_evs linearises render ** gamma
     "evs_eps": _POSITIVE,  # train: the offset of L_evs's log
+    "reg_e_blur_sigma": _NON_NEGATIVE,  # train: 0 means L_reg-e unblurred
     "hpf_cutoff_hz": _POSITIVE,
     "severity": _NON_NEGATIVE,
     "refine": _NON_NEGATIVE,  # 0: off

@@ -328,7 +328,7 @@ def real_section(learned: E2VRunConfig) -> dict:
             imgs = [np.array(Image.open(out / e["file"])) for e in meta["frames"]]
             st = np.array([im.std() for im in imgs])
             sat = np.array([((im <= 1) | (im >= 254)).mean() for im in imgs])
-            rows[f"{f.stem}/{method}"] = {"frames": len(imgs), "fps": s["frames_per_second"], "nan": bool(any(not np.isfinite(im).all() for im in imgs)),
+            rows[f"{f.stem}/{method}"] = {"frames": len(imgs), "windows_per_s": s["windows_per_second"], "nan": bool(any(not np.isfinite(im).all() for im in imgs)),
                                           "min_std": float(st.min()), "max_saturated_frac": float(sat.max()), "constant_frames": int((st < 2).sum()), "gate": gate}  # fmt: skip
             pick = [imgs[i] for i in np.linspace(0, len(imgs) - 1, 4).round().astype(int)]
             tiles.append(
@@ -482,13 +482,13 @@ def main(args: Args) -> int:
             ch = [g["choice"] for g in report[key]["gate"]]
             print(f"noise gate, {key}: {ch.count('clean')} of {len(ch)} streams to the clean network")
     if "real" in report:
-        print("\nreal recordings: frames, min std, max saturated fraction, constant frames, frames/s")
+        print("\nreal recordings: frames, min std, max saturated fraction, constant frames, windows/s")
         for k, v in report["real"].items():
             print(
-                f"  {k:<40} {v['frames']:>3} {v['min_std']:>7.1f} {v['max_saturated_frac']:>6.3f} {v['constant_frames']:>3} {v['fps']:>7.1f}"
+                f"  {k:<40} {v['frames']:>3} {v['min_std']:>7.1f} {v['max_saturated_frac']:>6.3f} {v['constant_frames']:>3} {v['windows_per_s']:>7.1f}"
             )
     if "speed" in report:
-        print("\nspeed (frames/s, voxel grid + model, %d threads):" % args.threads)
+        print("\nspeed (windows/s, voxel grid + model, %d threads):" % args.threads)
         for k, v in report["speed"].items():
             cl = f"   clean network (as run) {v['learned_clean_fps']:>7.2f}" if v.get("learned_clean_fps") else ""
             print(

@@ -10,6 +10,11 @@ alphas with gradients for means, quats, scales, opacities, colours and viewmats.
 Per-stage breakdown (projection, binning, compositing forward / backward, reduction; wall and
 process-CPU ms): ``bench/raster_profile.py`` (run it with ``NUMBA_NUM_THREADS=1`` to compare variants
 on a shared machine).
+
+AVX2 code on an AVX-512 machine: ``NUMBA_CPU_NAME=haswell`` (or ``znver3``) makes numba compile for that
+CPU (no AVX-512 instructions; cached apart from the host's code). It separates the code half of an
+AVX2 question from the hardware half, which needs an AVX2 CPU. The target is printed and stored
+(``codegen``: "host" or the name).
 """
 
 from __future__ import annotations
@@ -114,7 +119,8 @@ def main() -> int:
         configs += [(n, s, "torch") for n, s in ([(30_000, "320x180")] if a.quick else TORCH_CONFIGS)]
     load = os.getloadavg()
     isa = cpu_isa()
-    print(f"CPU vector ISA: {isa}, {os.cpu_count()} cores", flush=True)
+    codegen = os.environ.get("NUMBA_CPU_NAME") or "host"
+    print(f"CPU vector ISA: {isa}, {os.cpu_count()} cores, numba code for: {codegen}", flush=True)
     rows = []
     for n, size, backend in configs:
         cmd = [sys.executable, __file__, "--child", str(n), size, backend, "--repeats", str(a.repeats), "--seed", str(a.seed),
@@ -145,6 +151,7 @@ def main() -> int:
         json.dumps(
             {
                 "isa": isa,
+                "codegen": codegen,
                 "cpu_count": os.cpu_count(),
                 "warmup": a.warmup,
                 "rows": rows,

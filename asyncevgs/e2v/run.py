@@ -334,7 +334,7 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
 def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | None = None) -> dict[str, Any]:
     """Reconstruct frames from ``input_path`` (scene folder or event file) into ``out_dir``.
 
-    Returns a summary: num_frames, windows, frames_per_second (windows reconstructed per second of
+    Returns a summary: num_frames, windows, windows_per_second (windows reconstructed per second of
     wall time, reading included), seconds, method, network (learned: the shipped network used), fusion
     (as in ``frames.json``), width, height, size_source.
     With ``method="learned"`` and ``network="auto"`` the noise gate (``gate.py``) reads the stream's
@@ -409,7 +409,7 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
     return {
         "num_frames": len(entries),
         "windows": windows,
-        "frames_per_second": windows / max(seconds_recon, 1e-9),
+        "windows_per_second": windows / max(seconds_recon, 1e-9),
         "seconds": seconds,
         "method": cfg.method,
         "network": st.network,

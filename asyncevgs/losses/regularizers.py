@@ -5,7 +5,9 @@
   blur (sigma ``blur_sigma`` px): the sharp render stays close to its sub-frames and, blurred, to
   the input.
 - L_reg-e (event views): ||I(P) - G_ref(P)||^2, the render against the frozen Stage 1 model's
-  render of the same view (colour distillation); the reference carries no gradient.
+  render of the same view (colour distillation); the reference carries no gradient. Optionally
+  both are Gaussian-blurred first (``blur_sigma`` > 0; not the paper's): the term then holds the
+  colours and leaves the fine structure to the other terms.
 Means over pixels and channels (and views), like the other losses.
 """
 
@@ -38,8 +40,12 @@ def reg_rgb_loss(render: Tensor, sub_renders: Tensor, blurred: Tensor, blur_sigm
     return to_subs + ((g_render - blurred) ** 2).mean()
 
 
-def reg_event_loss(render: Tensor, reference: Tensor) -> Tensor:
-    """L_reg-e; a scalar. render, reference: [B, H, W, C] (the reference is G_ref's render, detached)."""
+def reg_event_loss(render: Tensor, reference: Tensor, blur_sigma: float = 0.0) -> Tensor:
+    """L_reg-e; a scalar. render, reference: [B, H, W, C] (the reference is G_ref's render, detached);
+    ``blur_sigma`` > 0: both blurred by g of that sigma (pixels) first."""
     s = check_shape("render", render, ("B", "H", "W", "C"))
     check_shape("reference", reference, (s["B"], s["H"], s["W"], s["C"]))
-    return ((render - reference.detach()) ** 2).mean()
+    ref = reference.detach()
+    if blur_sigma > 0:
+        render, ref = gaussian_blur(render, blur_sigma), gaussian_blur(ref, blur_sigma)
+    return ((render - ref) ** 2).mean()

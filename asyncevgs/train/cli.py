@@ -78,6 +78,9 @@ class Train:
     to display-encoded frames). Default 2.2, a phone's sRGB-like curve; 1 is the paper's formula."""
     evs_eps: float | None = None
     """lsenerf / ours: the offset of L_evs's log(I + eps) (default 1e-6)."""
+    reg_e_blur_sigma: float | None = None
+    """ours: blur L_reg-e's render and G_ref's render by a Gaussian of this sigma (event-view pixels) first, so that
+    the term holds the colours and not G_ref's fine structure (default 0: as they are, the paper's)."""
     densify_from_events: bool = False
     """lsenerf / ours: the event renders' gradients also drive densification, each as a camera of its own
     (default: the RGB views' only; with them, the event renders' small gradients dilute gsplat's per-camera average
@@ -111,6 +114,8 @@ class Train:
         given += [k for k in ("learn_contrast", "densify_from_events") if getattr(self, k)]
         if given and not is_event_method(self.method):
             raise InputError(f"--{given[0].replace('_', '-')} needs an event method (lsenerf, ours), not {self.method}")
+        if self.reg_e_blur_sigma is not None and not self.method.startswith("ours"):
+            raise InputError(f"--reg-e-blur-sigma is an option of ours (L_reg-e), not of {self.method}")
         zero = {k: 0.0 for k, on in (("reg_r", self.no_reg_r), ("struct", self.no_struct), ("reg_e", self.no_reg_e)) if on}
         s2 = dataclasses.replace(
             s2,
@@ -120,6 +125,7 @@ class Train:
             contrast=self.contrast if self.contrast is not None else s2.contrast,
             evs_gamma=self.evs_gamma if self.evs_gamma is not None else s2.evs_gamma,
             evs_eps=self.evs_eps if self.evs_eps is not None else s2.evs_eps,
+            reg_e_blur_sigma=self.reg_e_blur_sigma if self.reg_e_blur_sigma is not None else s2.reg_e_blur_sigma,
             densify_from_events=self.densify_from_events or s2.densify_from_events,
         )
         cfg = dataclasses.replace(

@@ -210,7 +210,7 @@ class EventTrainer(Trainer):
         def l_reg_e() -> Tensor:
             imgs, vms, ids = event_renders()
             ref = torch.cat([self._g_ref_render(k, vms[i]) for i, k in enumerate(ids)])
-            return reg_event_loss(imgs, ref)
+            return reg_event_loss(imgs, ref, cfg.stage2.reg_e_blur_sigma)
 
         terms = {
             "blur": lambda: blur_loss(renders, target, cfg.ssim_lambda),

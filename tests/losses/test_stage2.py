@@ -128,6 +128,20 @@ def test_reg_e_is_zero_when_the_model_equals_g_ref_and_reg_r_when_consistent():
     assert reg_rgb_loss(img, img[None].repeat(5, 1, 1, 1, 1) + 0.1, gaussian_blur(img)) > 0.005
 
 
+def test_blurred_reg_e_holds_the_colours_and_lets_fine_detail_go():
+    ref = torch.full((1, 24, 32, 3), 0.5)
+    checker = 0.2 * ((torch.arange(24)[:, None] + torch.arange(32)[None]) % 2).float()[None, :, :, None] - 0.1
+    detail = ref + checker  # the same mean colour, with pixel-scale structure G_ref lacks
+    tinted = ref + torch.tensor([0.1, 0.0, -0.1])  # the same (no) structure, another colour
+    plain = [reg_event_loss(x, ref) for x in (detail, tinted)]
+    blurred = [reg_event_loss(x, ref, blur_sigma=2.0) for x in (detail, tinted)]
+    assert plain[0] >= plain[1] * 0.9  # the paper's term punishes the detail about as much as the tint
+    assert blurred[0] < 0.01 * blurred[1]  # blurred: the detail is nearly free, the tint is not
+    assert blurred[1] > 0.9 * plain[1]
+    r = detail.clone().requires_grad_(True)
+    assert reg_event_loss(r, r.detach().clone(), blur_sigma=2.0) == 0
+
+
 def test_a_zero_weight_removes_that_terms_gradient_exactly():
     x = torch.rand(1, 16, 16, 3, requires_grad=True)
     ev = torch.rand(1, 16, 16, 1)

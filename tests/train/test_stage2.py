@@ -327,6 +327,12 @@ def test_train_cli_sets_the_event_loss_options_of_event_methods_only(tmp_path: P
 
     with pytest.raises(InputError, match="--evs-eps must be a positive number"):  # checked before any work
         check_options(Train(**base, method="ours", evs_eps=0.0))
+    assert Train(**base, method="ours", reg_e_blur_sigma=2.0).config().stage2.reg_e_blur_sigma == 2.0
+    assert d.reg_e_blur_sigma == 0.0
+    with pytest.raises(InputError, match="--reg-e-blur-sigma is an option of ours"):
+        Train(**base, method="lsenerf", reg_e_blur_sigma=2.0).config()
+    with pytest.raises(InputError, match="--reg-e-blur-sigma must be"):
+        check_options(Train(**base, method="ours", reg_e_blur_sigma=-1.0))
 
 
 def test_configs_from_before_the_evs_options_keep_their_behaviour_and_refuse_a_resume(tmp_path: Path) -> None:
