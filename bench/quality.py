@@ -3,7 +3,8 @@
 For each scene preset (realistic noise, seed 0; cached under bench/results/scenes/ and shared
 with bench/poses.py): E2V frames (``e2v run``, 2x the RGB frames), poses from ``asyncevgs poses``
 (``rig``; where rig fails on a scene, the ``gt`` backend with the same frames, and the row says
-so), then every method trained with the ``cpu`` preset on those same poses and initial points and
+so), then every method trained with the ``cpu`` preset (``--train-preset paper`` on a CUDA machine: the
+paper's 10k + 30k steps at full resolution) on those same poses and initial points and
 evaluated with ``asyncevgs eval`` on the scene's sharp test views (Sim(3) alignment on the
 training cameras, test-pose refinement). Ablations of ``ours`` run on the first two scenes
 (``--ablation-presets``) and reuse that scene's ``ours`` Stage 1 (``--stage1``). Two more
@@ -73,7 +74,7 @@ def train_and_eval(scene: Path, poses: Path, run: Path, method: str, args, stage
     from asyncevgs.train.config import preset
     from asyncevgs.train.run import train_run
 
-    cfg = dataclasses.replace(preset("cpu", method), seed=args.seed, threads=args.threads)
+    cfg = dataclasses.replace(preset(args.train_preset, method), seed=args.seed, threads=args.threads)
     marker = run / "bench.json"  # what this run folder was trained with
     # the resolved config (method and seed included): a changed preset retrains; JSON round trip: tuples as lists
     want = {"config": cfg.to_json(), "max_steps": args.max_steps, "stage1": str(stage1) if stage1 else None}
@@ -200,6 +201,7 @@ def run_preset(preset: str, args, rows: list[dict]) -> None:
             "isa": cpu_isa(),
             "run_at": time.strftime("%Y-%m-%d %H:%M:%S"),
             "max_steps": args.max_steps,
+            "train_preset": args.train_preset,
             "stage1_reused": str(stage1) if stage1 else None,
         }
         if kind == "hpf":
@@ -303,6 +305,9 @@ def main() -> int:
     ap.add_argument("--ablation-presets", nargs="+", default=["room", "desk"])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-steps", type=int, default=None, help="cap every training (smoke runs; rows say so)")
+    ap.add_argument("--train-preset", default="cpu", choices=["cpu", "paper"],
+                    help="training preset of every method: cpu (2 cores) or paper (10k + 30k steps at full resolution, "
+                         "CUDA: gsplat); use another --name for paper rows")  # fmt: skip
     ap.add_argument("--merge", action="store_true", help="keep the rows of an earlier JSON of the same --name")
     ap.add_argument("--retrain", action="store_true", help="retrain finished run folders")
     ap.add_argument("--name", default="quality")
@@ -311,7 +316,7 @@ def main() -> int:
     args = ap.parse_args()
     path = RESULTS / f"{args.name}.json"
     rows: list[dict] = json.loads(path.read_text())["rows"] if args.merge and path.is_file() else []
-    print(f"ISA {cpu_isa()}; cpu preset; methods {' '.join(args.methods)}", flush=True)
+    print(f"ISA {cpu_isa()}; {args.train_preset} preset; methods {' '.join(args.methods)}", flush=True)
     for preset in args.presets:
         run_preset(preset, args, rows)
     print()
