@@ -27,7 +27,7 @@ network's and the unblended clean scores too, and the stage's seconds per stream
    frames. It cannot know the first image either, so a goal above it asks a method to guess that image.
 3. Real recordings (``../shared/data/real-events``): frames from learned and hpf, sanity checks and a
    contact sheet.
-4. Speed: reconstructed frames/s at 320x180 and 1280x720 (0.35 W H events per window) on this CPU.
+4. Speed: windows/s (keys ``*_fps``) at 320x180 and 1280x720 (0.35 W H events a window); the whole stage: bench/e2v_stage.py.
 """
 
 from __future__ import annotations
@@ -328,7 +328,7 @@ def real_section(learned: E2VRunConfig) -> dict:
             imgs = [np.array(Image.open(out / e["file"])) for e in meta["frames"]]
             st = np.array([im.std() for im in imgs])
             sat = np.array([((im <= 1) | (im >= 254)).mean() for im in imgs])
-            rows[f"{f.stem}/{method}"] = {"frames": len(imgs), "windows_per_s": s["windows_per_second"], "nan": bool(any(not np.isfinite(im).all() for im in imgs)),
+            rows[f"{f.stem}/{method}"] = {"frames": len(imgs), "windows_per_second": s["windows_per_second"], "nan": bool(any(not np.isfinite(im).all() for im in imgs)),
                                           "min_std": float(st.min()), "max_saturated_frac": float(sat.max()), "constant_frames": int((st < 2).sum()), "gate": gate}  # fmt: skip
             pick = [imgs[i] for i in np.linspace(0, len(imgs) - 1, 4).round().astype(int)]
             tiles.append(
@@ -352,7 +352,7 @@ def _network_fps(model: torch.nn.Module, wins: list[Events], W: int, H: int) -> 
 
 
 def speed_section(model: torch.nn.Module, threads: int, clean_model: torch.nn.Module | None = None) -> dict:
-    """Frames/s of the general network, the clean one as run (mirror ensemble) and the filter."""
+    """Windows/s (keys ``*_fps``) of the general network, the clean one as run (mirror ensemble) and the filter."""
     torch.set_num_threads(threads)
     rng = np.random.default_rng(0)
     res = {}
@@ -485,7 +485,7 @@ def main(args: Args) -> int:
         print("\nreal recordings: frames, min std, max saturated fraction, constant frames, windows/s")
         for k, v in report["real"].items():
             print(
-                f"  {k:<40} {v['frames']:>3} {v['min_std']:>7.1f} {v['max_saturated_frac']:>6.3f} {v['constant_frames']:>3} {v['windows_per_s']:>7.1f}"
+                f"  {k:<40} {v['frames']:>3} {v['min_std']:>7.1f} {v['max_saturated_frac']:>6.3f} {v['constant_frames']:>3} {v['windows_per_second']:>7.1f}"
             )
     if "speed" in report:
         print("\nspeed (windows/s, voxel grid + model, %d threads):" % args.threads)

@@ -2,11 +2,12 @@
 
     .venv/bin/python bench/e2v_stage.py                      # demo + large scene, fp32 and bf16 (where native)
     .venv/bin/python bench/e2v_stage.py --scenes demo --every-window
+    .venv/bin/python bench/e2v_stage.py --scenes large --precisions fp32 --ensemble-variants   # fp32's time levers
 
 Scenes (simulated once, cached under bench/results/scenes/):
 
-- ``demo``: the demo's scene (room, realistic noise, seed 0, 320x180, 2 s; ~21 M events): the general
-  network;
+- ``demo``: the demo's scene (room, realistic noise, seed 0, 320x180, 2 s; ~21 M events; the cache
+  bench/train.py shares): the general network;
 - ``large``: shelf, clean events at half the threshold (C = 0.1; seed 7000, 320x180, 2 s; ~80 M
   events): the noise gate picks the clean network, which runs as a 4-way mirror ensemble with the
   filter fused in, the stage's costliest path. It stands in for issue 20's held-out 68 M-event scene,
@@ -16,8 +17,9 @@ Each run is ``run_e2v`` with the defaults of ``e2v run`` and ``--num-frames`` 2x
 ``asyncevgs run`` and the demo call it): reading, the noise gate, the scan, the network, fusion,
 preprocessing and PNG writing. The frames' quality is what ``bench/e2v.py`` scores (held-out 3D set,
 same code path, per precision: the model card); here the fp32 and bf16 frames of one scene are
-compared with each other (SSIM of the written PNGs). One run per row; compare rows of one run only
-(the machine's speed varies by the hour). JSON: bench/results/<name>.json.
+compared with each other (SSIM of the written PNGs). Each row is the fastest of ``--repeats`` runs;
+variants run in turn, so the first does not alone pay for cold caches when repeats > 1. Compare rows
+of one run only (the machine's speed varies by the hour). JSON: bench/results/<name>.json.
 """
 
 from __future__ import annotations
@@ -28,100 +30,128 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
-import torch
 import tyro
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+# asyncevgs before torch (imported in main): asyncevgs sets OMP_WAIT_POLICY=PASSIVE for torch's OpenMP, as in `e2v run`
 from asyncevgs.e2v.metrics import ssim  # noqa: E402
 from asyncevgs.e2v.run import E2VRunConfig, run_e2v  # noqa: E402
+from asyncevgs.events import open_events  # noqa: E402
 from asyncevgs.fileio import write_json  # noqa: E402
+from asyncevgs.poses.folder import read_e2v_frames  # noqa: E402
+from asyncevgs.scene import load_scene  # noqa: E402
 from asyncevgs.sysinfo import cpu_isa, has_native_bf16  # noqa: E402
 
 RESULTS = REPO / "bench" / "results"
-SCENES = {  # name -> SimConfig fields
-    "demo": dict(preset="room", seed=0, noise="realistic"),
-    "large": dict(preset="shelf", seed=7000, noise="clean", contrast_threshold=0.1),
+VARIANTS = {  # schedule name -> E2VRunConfig fields
+    "default": {},
+    "every-window": {"fine_windows": None},
+    "ensemble-4": {"ensemble_windows": 4},
+    "ensemble-2": {"ensemble_windows": 2},
+    "no-flips": {"clean_flips": False},
+}
+SCENES = {  # name -> (cache folder under bench/results/scenes/, SimConfig fields)
+    "demo": ("room_s0", dict(preset="room", seed=0, noise="realistic")),
+    "large": ("e2v_stage_large", dict(preset="shelf", seed=7000, noise="clean", contrast_threshold=0.1)),
 }
 
 
 @dataclass
 class Args:
-    scenes: tuple[str, ...] = ("demo", "large")  # from: demo, large
-    precisions: tuple[str, ...] = ("fp32", "bf16")  # bf16 is skipped where the CPU has no native bf16
+    scenes: tuple[Literal["demo", "large"], ...] = ("demo", "large")
+    precisions: tuple[Literal["fp32", "bf16"], ...] = ("fp32", "bf16")  # bf16 is skipped where the CPU has no native bf16
     every_window: bool = False  # also the old schedule (--fine-windows None: the network sees every window; slow)
+    ensemble_variants: bool = False  # also fp32 with the mirror ensemble on the last 4 / 2 fine windows and without it
+    repeats: int = 1  # runs per variant, in turn; each row keeps the fastest
     threads: int = 2  # torch threads
     name: str = "e2v_stage"  # results file: bench/results/NAME.json
 
 
 def ensure_scene(name: str) -> Path:
+    """The scene folder of ``SCENES[name]``, simulated once into its cache folder."""
     from asyncevgs.synth.simulate import SimConfig, ensure_simulated
 
-    f = SCENES[name]
-    tag = f"e2v_stage_{name}"
-    print(f"scene {name}: {f} (simulated once, cached)", file=sys.stderr, flush=True)
-    return ensure_simulated(SimConfig(**f), RESULTS / "scenes" / tag)
+    folder, fields = SCENES[name]
+    print(f"scene {name}: {fields} (simulated once, cached)", file=sys.stderr, flush=True)
+    return ensure_simulated(SimConfig(**fields), RESULTS / "scenes" / folder)
 
 
-def _frames(folder: Path) -> list[np.ndarray]:
+def _frames(folder: Path) -> tuple[np.ndarray, list[int]]:
+    """The written frames of an ``e2v run`` folder as float32 [K, H, W] in [0, 1], and their ``t_us``."""
     from PIL import Image
 
-    meta = json.loads((folder / "frames.json").read_text())
-    return [np.asarray(Image.open(folder / e["file"]), np.float32) / 255.0 for e in meta["frames"]]
+    root, entries = read_e2v_frames(folder)
+    imgs = []
+    for e in entries:
+        with Image.open(root / e["file"]) as im:
+            imgs.append(np.asarray(im, np.float32) / 255.0)
+    return np.stack(imgs), [int(e["t_us"]) for e in entries]
 
 
 def main(a: Args) -> int:
-    unknown = set(a.scenes) - set(SCENES)
-    if unknown:
-        print(f"unknown scene(s) {sorted(unknown)}; choose from {sorted(SCENES)}", file=sys.stderr)
+    import torch
+
+    if a.repeats < 1:
+        print("--repeats must be >= 1", file=sys.stderr)
         return 2
     isa, bf16 = cpu_isa(), has_native_bf16()
     print(f"CPU vector ISA: {isa}, native bf16: {bf16}, {a.threads} torch threads")
     rows = []
     for name in a.scenes:
         scene = ensure_scene(name)
-        n_rgb = len(list((scene / "rgb").glob("*.png")))
+        sc = load_scene(scene)
+        with open_events(sc.events) as r:
+            n_events = r.count
         variants = [(p, "default") for p in a.precisions if p != "bf16" or bf16]
         if a.every_window:
             variants.append(("fp32", "every-window"))
-        outs = {}
-        for prec, sched in variants:
-            out = RESULTS / "e2v_stage" / f"{name}_{prec}_{sched}"
-            cfg = E2VRunConfig(num_frames=2 * n_rgb, precision=prec, threads=a.threads, progress=False)  # type: ignore[arg-type]
-            if sched == "every-window":
-                cfg = dataclasses.replace(cfg, fine_windows=None)
-            t = time.perf_counter()
-            s = run_e2v(scene, out, cfg)
-            wall = time.perf_counter() - t
-            meta = json.loads((out / "frames.json").read_text())
-            n_ev = sum(e["num_events"] for e in meta["frames"])
-            outs[(prec, sched)] = out
-            rows.append(dict(scene=name, precision=prec, schedule=sched, seconds=wall, windows=s["windows"],
-                             network=s["network"], frames=s["num_frames"], events_in_frames=n_ev, isa=isa))  # fmt: skip
-            print(f"{name:<6} {prec:<5} {sched:<13} {wall:7.1f} s  {s['windows']:5d} windows  network {s['network']}", flush=True)
-        ref = outs.get(("fp32", "default"))
-        for key, out in outs.items():
-            if ref is None or out == ref:
-                continue
-            x, y = (torch.from_numpy(np.stack(_frames(f)))[:, None] for f in (ref, out))
-            sims = ssim(x, y).numpy()
-            for r in rows:
-                if r["scene"] == name and (r["precision"], r["schedule"]) == key:
-                    r["ssim_vs_fp32_default"] = float(np.mean(sims))
-    print("\n| scene | precision | schedule | network | windows | seconds | SSIM vs fp32 default |")
-    print("|---|---|---|---|---|---|---|")
+        if a.ensemble_variants:
+            variants += [("fp32", v) for v in ("ensemble-4", "ensemble-2", "no-flips")]
+        best: dict[tuple[str, str], dict] = {}
+        for _ in range(a.repeats):
+            for prec, sched in variants:
+                out = RESULTS / "e2v_stage" / f"{name}_{prec}_{sched}"
+                cfg = E2VRunConfig(num_frames=2 * len(sc.rgb), precision=prec, threads=a.threads, progress=False)
+                cfg = dataclasses.replace(cfg, **VARIANTS[sched])
+                t = time.perf_counter()
+                s = run_e2v(scene, out, cfg)
+                wall = time.perf_counter() - t
+                meta = json.loads((out / "frames.json").read_text())
+                print(
+                    f"{name:<6} {prec:<5} {sched:<13} {wall:7.1f} s  {s['windows']:5d} windows  network {s['network']}",
+                    flush=True,
+                )
+                if (prec, sched) not in best or wall < best[(prec, sched)]["seconds"]:
+                    best[(prec, sched)] = dict(scene=name, precision=prec, schedule=sched, seconds=wall, windows=s["windows"],
+                                               events=n_events, network=s["network"], ensemble=meta["ensemble"],
+                                               fusion=meta["fusion"], frames=s["num_frames"], out=str(out), isa=isa)  # fmt: skip
+        ref = best.get(("fp32", "default"))
+        if ref is not None:
+            x, tx = _frames(Path(ref["out"]))
+            for r in best.values():
+                if r is ref:
+                    continue
+                y, ty = _frames(Path(r["out"]))
+                if ty != tx:
+                    raise SystemExit(f"{r['out']}: frames at other times than {ref['out']}; cannot compare them")
+                r["ssim_vs_fp32_default"] = float(ssim(torch.from_numpy(x)[:, None], torch.from_numpy(y)[:, None]).mean())
+        rows += best.values()
+    print("\n| scene | events | precision | schedule | network | windows | seconds | SSIM vs fp32 default |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         sv = r.get("ssim_vs_fp32_default")
-        print(f"| {r['scene']} | {r['precision']} | {r['schedule']} | {r['network']} | {r['windows']} | {r['seconds']:.1f} | "
-              f"{'-' if sv is None else f'{sv:.4f}'} |")  # fmt: skip
+        print(f"| {r['scene']} | {r['events'] / 1e6:.1f} M | {r['precision']} | {r['schedule']} | {r['network']} | {r['windows']} | "
+              f"{r['seconds']:.1f} | {'-' if sv is None else f'{sv:.4f}'} |")  # fmt: skip
     path = RESULTS / f"{a.name}.json"
-    write_json(path, {"isa": isa, "native_bf16": bf16, "threads": a.threads, "rows": rows})
+    write_json(path, {"isa": isa, "native_bf16": bf16, "threads": a.threads, "repeats": a.repeats, "rows": rows})
     print(f"wrote {path}")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main(tyro.cli(Args)))
+    sys.exit(main(tyro.cli(Args, description=__doc__)))

@@ -1,4 +1,5 @@
-"""Quality benchmark (the paper's Tables 2 and 4b): every method on the simulator's presets, cpu preset.
+"""Quality benchmark (the paper's Tables 2 and 4b): every method on the simulator's presets, cpu preset
+(or, on a CUDA machine, the paper's).
 
 For each scene preset (realistic noise, seed 0; cached under bench/results/scenes/ and shared
 with bench/poses.py): E2V frames (``e2v run``, 2x the RGB frames), poses from ``asyncevgs poses``
@@ -71,7 +72,7 @@ def poses_for(scene: Path, frames: Path, out: Path, seed: int) -> str:
 
 def train_and_eval(scene: Path, poses: Path, run: Path, method: str, args, stage1: Path | None, cache: Path) -> dict:
     from asyncevgs.evaluate.run import evaluate_run
-    from asyncevgs.train.config import preset
+    from asyncevgs.train.config import from_json, preset
     from asyncevgs.train.run import train_run
 
     cfg = dataclasses.replace(preset(args.train_preset, method), seed=args.seed, threads=args.threads)
@@ -79,7 +80,12 @@ def train_and_eval(scene: Path, poses: Path, run: Path, method: str, args, stage
     # the resolved config (method and seed included): a changed preset retrains; JSON round trip: tuples as lists
     want = {"config": cfg.to_json(), "max_steps": args.max_steps, "stage1": str(stage1) if stage1 else None}
     want = json.loads(json.dumps(want))
-    done = marker.is_file() and json.loads(marker.read_text()) == want and (run / "summary.json").is_file()
+    done = False
+    if marker.is_file() and (run / "summary.json").is_file():
+        old = json.loads(marker.read_text())
+        # through from_json: a config written before a field was added compares with that field's default
+        old["config"] = json.loads(json.dumps(from_json(old.get("config", {})).to_json()))
+        done = old == want
     t0 = time.perf_counter()
     if args.retrain or not done:
         train_run(
@@ -175,7 +181,7 @@ def run_preset(preset: str, args, rows: list[dict]) -> None:
     scene = ensure_scene(preset, "realistic", args.seed)
     n = 2 * len(list((scene / "rgb").glob("*.png")))
     work = RESULTS / "poses_work" / f"{preset}_realistic"
-    runs = RESULTS / args.name / preset
+    runs = RESULTS / args.name / (preset if args.train_preset == "cpu" else f"{preset}_{args.train_preset}")
     want = [m for m in args.methods if m in MAIN or m in LEVERS or (m in ABLATIONS and preset in args.ablation_presets)]
     for method in want:
         base, _, kind = method.partition("@")
@@ -316,6 +322,17 @@ def main() -> int:
     args = ap.parse_args()
     path = RESULTS / f"{args.name}.json"
     rows: list[dict] = json.loads(path.read_text())["rows"] if args.merge and path.is_file() else []
+    other = {r.get("train_preset", "cpu") for r in rows} - {args.train_preset}
+    if other:
+        print(f"{path}: holds {', '.join(sorted(other))}-preset rows; --merge them with --train-preset "
+              f"{args.train_preset} under another --name", file=sys.stderr)  # fmt: skip
+        return 2
+    if args.train_preset == "paper":
+        import torch
+
+        if not torch.cuda.is_available():
+            print("--train-preset paper trains on CUDA (gsplat); this machine has no CUDA device", file=sys.stderr)
+            return 2
     print(f"ISA {cpu_isa()}; {args.train_preset} preset; methods {' '.join(args.methods)}", flush=True)
     for preset in args.presets:
         run_preset(preset, args, rows)

@@ -11,10 +11,11 @@ Per-stage breakdown (projection, binning, compositing forward / backward, reduct
 process-CPU ms): ``bench/raster_profile.py`` (run it with ``NUMBA_NUM_THREADS=1`` to compare variants
 on a shared machine).
 
-AVX2 code on an AVX-512 machine: ``NUMBA_CPU_NAME=haswell`` (or ``znver3``) makes numba compile for that
-CPU (no AVX-512 instructions; cached apart from the host's code). It separates the code half of an
-AVX2 question from the hardware half, which needs an AVX2 CPU. The target is printed and stored
-(``codegen``: "host" or the name).
+AVX2 code on an AVX-512 machine: ``--avx2-code`` makes numba compile for a Haswell-class CPU with
+AVX-512 switched off (``NUMBA_CPU_NAME=haswell`` and ``NUMBA_CPU_FEATURES`` = AVX2's features; the name
+alone keeps the host's features, AVX-512 included). Each child checks that a small vectorised probe
+loop then uses no 512-bit register (``zmm_in_probe`` in its row). It separates the code half of an AVX2
+question from the hardware half, which needs an AVX2 CPU. The target is printed and stored (``codegen``).
 """
 
 from __future__ import annotations
@@ -33,9 +34,33 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 from asyncevgs.sysinfo import cpu_isa  # noqa: E402
 
+# numba's target for --avx2-code: Haswell's features, every AVX-512 extension off
+AVX2_FEATURES = (
+    "+64bit,+adx,+aes,+avx,+avx2,+bmi,+bmi2,+cmov,+cx16,+f16c,+fma,+fsgsbase,+lzcnt,+mmx,+movbe,+pclmul,+popcnt,"
+    "+rdrnd,+sahf,+sse,+sse2,+sse3,+sse4.1,+sse4.2,+ssse3,+xsave,+xsaveopt,-avx512f,-avx512bw,-avx512cd,-avx512dq,"
+    "-avx512vl,-avx512vnni,-avx512bf16,-avx512vbmi,-avx512vbmi2,-avx512bitalg,-avx512vpopcntdq,-avx512ifma,"
+    "-avx512fp16,-avx512vp2intersect"
+)
 SIZES = {"160x90": (160, 90), "320x180": (320, 180), "640x360": (640, 360)}
 NS = (10_000, 30_000, 100_000)
 TORCH_CONFIGS = [(10_000, "160x90"), (10_000, "320x180"), (30_000, "320x180")]
+
+
+def zmm_in_probe() -> int:
+    """512-bit register mentions in the machine code numba makes for a small vectorisable loop (0: no AVX-512)."""
+    import numba
+    import numpy as np
+
+    @numba.njit(fastmath=True)
+    def dot(a, b):
+        s = 0.0
+        for i in range(a.shape[0]):
+            s += a[i] * b[i]
+        return s
+
+    a = np.ones(64, np.float32)
+    dot(a, a)
+    return sum(asm.count("%zmm") for asm in dot.inspect_asm().values())  # registers, not symbol names
 
 
 def run_one(n: int, size: str, backend: str, repeats: int, seed: int, warmup: int = 1) -> dict:
@@ -83,6 +108,7 @@ def run_one(n: int, size: str, backend: str, repeats: int, seed: int, warmup: in
         "cpu_ms": statistics.median(cpu),  # process CPU time of fwd+bwd, all threads
         "peak_rss_mb": rss1 / 1024.0,
         "peak_rss_delta_mb": (rss1 - rss0) / 1024.0,
+        "zmm_in_probe": zmm_in_probe() if backend == "numba" else None,
         **info,
     }
 
@@ -99,6 +125,7 @@ def main() -> int:
     )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-torch", action="store_true", help="skip the (slow) pure-torch baseline")
+    ap.add_argument("--avx2-code", action="store_true", help="numba compiles AVX2 code without AVX-512 (see above)")
     ap.add_argument(
         "--omp-active",
         action="store_true",
@@ -119,7 +146,9 @@ def main() -> int:
         configs += [(n, s, "torch") for n, s in ([(30_000, "320x180")] if a.quick else TORCH_CONFIGS)]
     load = os.getloadavg()
     isa = cpu_isa()
-    codegen = os.environ.get("NUMBA_CPU_NAME") or "host"
+    if a.avx2_code:
+        os.environ.update(NUMBA_CPU_NAME="haswell", NUMBA_CPU_FEATURES=AVX2_FEATURES)
+    codegen = "haswell, AVX2 only" if a.avx2_code else os.environ.get("NUMBA_CPU_NAME") or "host"
     print(f"CPU vector ISA: {isa}, {os.cpu_count()} cores, numba code for: {codegen}", flush=True)
     rows = []
     for n, size, backend in configs:

@@ -72,7 +72,7 @@ class Run:
         net += ", polarity-balanced" if summary["balance"] else ""
         net += ", bf16" if summary.get("precision") == "bf16" else ""
         print(
-            f"wrote {summary['num_frames']} frames to {self.out} ({summary['seconds']:.1f} s, {summary['windows']} windows at {summary['windows_per_second']:.1f}/s{net})"
+            f"wrote {summary['num_frames']} frames to {self.out} ({summary['seconds']:.1f} s; {summary['windows']} windows, reconstructed at {summary['windows_per_second']:.1f}/s{net})"
         )
         return 0
 

@@ -79,7 +79,7 @@ class Train:
     evs_eps: float | None = None
     """lsenerf / ours: the offset of L_evs's log(I + eps) (default 1e-6)."""
     reg_e_blur_sigma: float | None = None
-    """ours: blur L_reg-e's render and G_ref's render by a Gaussian of this sigma (event-view pixels) first, so that
+    """ours: blur L_reg-e's render and G_ref's render by a Gaussian of this sigma (training pixels) first, so that
     the term holds the colours and not G_ref's fine structure (default 0: as they are, the paper's)."""
     densify_from_events: bool = False
     """lsenerf / ours: the event renders' gradients also drive densification, each as a camera of its own
@@ -114,8 +114,12 @@ class Train:
         given += [k for k in ("learn_contrast", "densify_from_events") if getattr(self, k)]
         if given and not is_event_method(self.method):
             raise InputError(f"--{given[0].replace('_', '-')} needs an event method (lsenerf, ours), not {self.method}")
-        if self.reg_e_blur_sigma is not None and not self.method.startswith("ours"):
-            raise InputError(f"--reg-e-blur-sigma is an option of ours (L_reg-e), not of {self.method}")
+        if self.reg_e_blur_sigma is not None and (
+            not self.method.startswith("ours") or self.no_reg_e or self.method == "ours-no-reg-e"
+        ):
+            raise InputError(
+                f"--reg-e-blur-sigma is an option of L_reg-e in ours, which {self.method}{' --no-reg-e' if self.no_reg_e else ''} does not use"
+            )
         zero = {k: 0.0 for k, on in (("reg_r", self.no_reg_r), ("struct", self.no_struct), ("reg_e", self.no_reg_e)) if on}
         s2 = dataclasses.replace(
             s2,

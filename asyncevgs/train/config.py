@@ -158,8 +158,9 @@ class Stage2Config:
     densify_from_events: bool = False
     event_pairs_per_step: int = 1  # consecutive event-view pairs per step (2 event renders each, both get every term)
     reg_blur_sigma: float = 2.0  # g of L_reg-r: Gaussian blur sigma in training pixels (the paper leaves it open)
-    # L_reg-e compares Gaussian-blurred renders (sigma in event-view pixels; 0: as they are, the paper's): G_ref is a
-    # colour reference, and a low-resolution one lacks the detail L_struct and L_evs give the model
+    # L_reg-e compares Gaussian-blurred renders (sigma in training pixels of the event views; 0: as they are, the
+    # paper's): G_ref is a colour reference, and a low-resolution one lacks the detail L_struct and L_evs give the
+    # model. Desk, cpu preset, one run: sigma 2 gave 25.61 dB against 25.52 (dropping L_reg-e: 25.74)
     reg_e_blur_sigma: float = 0.0
     struct_dilation: int = 0  # W: max-pool dilation kernel (0: none)
     # L_reg-e: G_ref's render of an event view is cached and redrawn at the view's current (refined) pose once

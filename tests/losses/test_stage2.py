@@ -139,7 +139,9 @@ def test_blurred_reg_e_holds_the_colours_and_lets_fine_detail_go():
     assert blurred[0] < 0.01 * blurred[1]  # blurred: the detail is nearly free, the tint is not
     assert blurred[1] > 0.9 * plain[1]
     r = detail.clone().requires_grad_(True)
-    assert reg_event_loss(r, r.detach().clone(), blur_sigma=2.0) == 0
+    loss = reg_event_loss(r, r.detach().clone(), blur_sigma=2.0)
+    loss.backward()
+    assert loss == 0 and r.grad.abs().max() == 0
 
 
 def test_a_zero_weight_removes_that_terms_gradient_exactly():

@@ -329,8 +329,9 @@ def test_train_cli_sets_the_event_loss_options_of_event_methods_only(tmp_path: P
         check_options(Train(**base, method="ours", evs_eps=0.0))
     assert Train(**base, method="ours", reg_e_blur_sigma=2.0).config().stage2.reg_e_blur_sigma == 2.0
     assert d.reg_e_blur_sigma == 0.0
-    with pytest.raises(InputError, match="--reg-e-blur-sigma is an option of ours"):
-        Train(**base, method="lsenerf", reg_e_blur_sigma=2.0).config()
+    for bad in (dict(method="lsenerf"), dict(method="ours-no-reg-e"), dict(method="ours", no_reg_e=True)):
+        with pytest.raises(InputError, match="--reg-e-blur-sigma is an option of L_reg-e in ours"):
+            Train(**base, **bad, reg_e_blur_sigma=2.0).config()
     with pytest.raises(InputError, match="--reg-e-blur-sigma must be"):
         check_options(Train(**base, method="ours", reg_e_blur_sigma=-1.0))
 
@@ -355,3 +356,21 @@ def test_configs_from_before_the_evs_options_keep_their_behaviour_and_refuse_a_r
     d = preset("cpu", "deblurgs").to_json()
     del d["stage2"]["evs_gamma"]
     assert from_json(d) == preset("cpu", "deblurgs")
+
+
+def test_reg_e_blur_sigma_reaches_the_trainers_l_reg_e(event_scene, tmp_path: Path, monkeypatch) -> None:
+    import asyncevgs.train.stage2 as stage2
+    from asyncevgs.train.run import load_event_data, load_training_data, make_trainer, splats_payload
+
+    scene_dir, poses_dir = event_scene
+    seen = []
+    real = stage2.reg_event_loss
+    monkeypatch.setattr(stage2, "reg_event_loss", lambda r, ref, s=0.0: seen.append(s) or real(r, ref, s))
+    for sigma in (0.0, 2.0):
+        cfg = _cfg("ours")
+        cfg = dataclasses.replace(cfg, stage2=dataclasses.replace(cfg.stage2, reg_e_blur_sigma=sigma))
+        training, events = load_training_data(scene_dir, poses_dir, cfg), load_event_data(scene_dir, poses_dir, cfg)
+        plain, _ = make_trainer(dataclasses.replace(cfg, method="deblurgs"), training, None, tmp_path / f"p{sigma}")
+        trainer, _ = make_trainer(cfg, training, events, tmp_path / f"o{sigma}", splats_payload(plain))
+        trainer.losses(0, 0)
+    assert seen == [0.0, 2.0]
