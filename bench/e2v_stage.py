@@ -106,7 +106,7 @@ def main(a: Args) -> int:
         scene = ensure_scene(name)
         sc = load_scene(scene)
         with open_events(sc.events) as r:
-            n_events = r.count
+            n_events = r.count if r.count is not None else sum(len(c) for c in r.chunks())
         variants = [(p, "default") for p in a.precisions if p != "bf16" or bf16]
         if a.every_window:
             variants.append(("fp32", "every-window"))
@@ -115,7 +115,7 @@ def main(a: Args) -> int:
         best: dict[tuple[str, str], dict] = {}
         for _ in range(a.repeats):
             for prec, sched in variants:
-                out = RESULTS / "e2v_stage" / f"{name}_{prec}_{sched}"
+                out = RESULTS / "e2v_stage" / a.name / f"{name}_{prec}_{sched}"
                 cfg = E2VRunConfig(num_frames=2 * len(sc.rgb), precision=prec, threads=a.threads, progress=False)
                 cfg = dataclasses.replace(cfg, **VARIANTS[sched])
                 t = time.perf_counter()

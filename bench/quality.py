@@ -83,9 +83,11 @@ def train_and_eval(scene: Path, poses: Path, run: Path, method: str, args, stage
     done = False
     if marker.is_file() and (run / "summary.json").is_file():
         old = json.loads(marker.read_text())
-        # through from_json: a config written before a field was added compares with that field's default
-        old["config"] = json.loads(json.dumps(from_json(old.get("config", {})).to_json()))
-        done = old == want
+        try:  # through from_json: a config written before a field was added compares with that field's default
+            old["config"] = json.loads(json.dumps(from_json(old["config"]).to_json()))
+            done = old == want
+        except (KeyError, TypeError, ValueError):  # a marker of another layout: retrain
+            done = False
     t0 = time.perf_counter()
     if args.retrain or not done:
         train_run(
@@ -324,8 +326,8 @@ def main() -> int:
     rows: list[dict] = json.loads(path.read_text())["rows"] if args.merge and path.is_file() else []
     other = {r.get("train_preset", "cpu") for r in rows} - {args.train_preset}
     if other:
-        print(f"{path}: holds {', '.join(sorted(other))}-preset rows; --merge them with --train-preset "
-              f"{args.train_preset} under another --name", file=sys.stderr)  # fmt: skip
+        print(f"{path}: holds {', '.join(sorted(other))}-preset rows; use another --name for "
+              f"{args.train_preset}-preset rows (or drop --merge)", file=sys.stderr)  # fmt: skip
         return 2
     if args.train_preset == "paper":
         import torch

@@ -34,9 +34,9 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 from asyncevgs.sysinfo import cpu_isa  # noqa: E402
 
-# numba's target for --avx2-code: Haswell's features, every AVX-512 extension off
+# numba's target for --avx2-code: Haswell's features (no ADX: Broadwell's), every AVX-512 extension off
 AVX2_FEATURES = (
-    "+64bit,+adx,+aes,+avx,+avx2,+bmi,+bmi2,+cmov,+cx16,+f16c,+fma,+fsgsbase,+lzcnt,+mmx,+movbe,+pclmul,+popcnt,"
+    "+64bit,+aes,+avx,+avx2,+bmi,+bmi2,+cmov,+cx16,+f16c,+fma,+fsgsbase,+lzcnt,+mmx,+movbe,+pclmul,+popcnt,"
     "+rdrnd,+sahf,+sse,+sse2,+sse3,+sse4.1,+sse4.2,+ssse3,+xsave,+xsaveopt,-avx512f,-avx512bw,-avx512cd,-avx512dq,"
     "-avx512vl,-avx512vnni,-avx512bf16,-avx512vbmi,-avx512vbmi2,-avx512bitalg,-avx512vpopcntdq,-avx512ifma,"
     "-avx512fp16,-avx512vp2intersect"
@@ -47,7 +47,8 @@ TORCH_CONFIGS = [(10_000, "160x90"), (10_000, "320x180"), (30_000, "320x180")]
 
 
 def zmm_in_probe() -> int:
-    """512-bit register mentions in the machine code numba makes for a small vectorisable loop (0: no AVX-512)."""
+    """512-bit register mentions in the machine code numba makes for a small vectorisable loop (0: no zmm
+    registers; AVX-512 code tuned for 256-bit vectors could still read 0, so rows also store the features)."""
     import numba
     import numpy as np
 
@@ -181,6 +182,7 @@ def main() -> int:
             {
                 "isa": isa,
                 "codegen": codegen,
+                "numba_cpu_features": os.environ.get("NUMBA_CPU_FEATURES"),
                 "cpu_count": os.cpu_count(),
                 "warmup": a.warmup,
                 "rows": rows,
