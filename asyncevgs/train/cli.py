@@ -109,27 +109,26 @@ class Train:
         used = [k for k, v in flags.items() if v]
         if used and not self.method.startswith("ours"):
             raise InputError(f"--{used[0].replace('_', '-')} is an ablation of ours, not of {self.method}")
-        evs = {"contrast": self.contrast, "evs_gamma": self.evs_gamma, "evs_eps": self.evs_eps}
-        given = [k for k, v in evs.items() if v is not None]
-        given += [k for k in ("learn_contrast", "densify_from_events") if getattr(self, k)]
-        if given and not is_event_method(self.method):
-            raise InputError(f"--{given[0].replace('_', '-')} needs an event method (lsenerf, ours), not {self.method}")
-        if self.reg_e_blur_sigma is not None and (
-            not self.method.startswith("ours") or self.no_reg_e or self.method == "ours-no-reg-e"
-        ):
+        # Stage 2 fields given on the command line (None: the preset's)
+        given = {
+            k: getattr(self, k) for k in ("contrast", "evs_gamma", "evs_eps", "reg_e_blur_sigma") if getattr(self, k) is not None
+        }
+        event_opts = [k for k in given if k != "reg_e_blur_sigma"]
+        event_opts += [k for k in ("learn_contrast", "densify_from_events") if getattr(self, k)]
+        if event_opts and not is_event_method(self.method):
+            raise InputError(f"--{event_opts[0].replace('_', '-')} needs an event method (lsenerf, ours), not {self.method}")
+        zero = {k: 0.0 for k, on in (("reg_r", self.no_reg_r), ("struct", self.no_struct), ("reg_e", self.no_reg_e)) if on}
+        weights = dataclasses.replace(s2.weights, **zero)
+        if "reg_e_blur_sigma" in given and (not self.method.startswith("ours") or weights.reg_e == 0):
             raise InputError(
                 f"--reg-e-blur-sigma is an option of L_reg-e in ours, which {self.method}{' --no-reg-e' if self.no_reg_e else ''} does not use"
             )
-        zero = {k: 0.0 for k, on in (("reg_r", self.no_reg_r), ("struct", self.no_struct), ("reg_e", self.no_reg_e)) if on}
         s2 = dataclasses.replace(
             s2,
-            weights=dataclasses.replace(s2.weights, **zero),
+            **given,
+            weights=weights,
             pose_opt=s2.pose_opt and not self.no_pose_opt,
             learn_contrast=self.learn_contrast,
-            contrast=self.contrast if self.contrast is not None else s2.contrast,
-            evs_gamma=self.evs_gamma if self.evs_gamma is not None else s2.evs_gamma,
-            evs_eps=self.evs_eps if self.evs_eps is not None else s2.evs_eps,
-            reg_e_blur_sigma=self.reg_e_blur_sigma if self.reg_e_blur_sigma is not None else s2.reg_e_blur_sigma,
             densify_from_events=self.densify_from_events or s2.densify_from_events,
         )
         cfg = dataclasses.replace(
