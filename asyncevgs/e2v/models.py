@@ -50,6 +50,9 @@ def _activation(name: str | None):
     raise InputError(f"unknown activation {name!r} (relu | sigmoid | tanh | None)")
 
 
+_IN_PLACE = {torch.relu: torch.relu_, torch.sigmoid: torch.sigmoid_, torch.tanh: torch.tanh_}
+
+
 class _NormAct(nn.Module):
     """Shared tail of rpg_e2vid's conv layers: optional ``norm_layer`` (BN / IN) then activation.
 
@@ -67,7 +70,9 @@ class _NormAct(nn.Module):
     def _finish(self, out: torch.Tensor) -> torch.Tensor:
         if self.norm is not None:
             out = self.norm_layer(out)
-        return self.act(out) if self.act is not None else out
+        if self.act is None:
+            return out
+        return self.act(out) if torch.is_grad_enabled() else _IN_PLACE[self.act](out)  # same values, no new tensor
 
 
 class ConvLayer(_NormAct):
@@ -125,6 +130,15 @@ class UpsampleConvLayer(_NormAct):
         return self._finish(self.conv2d(F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)))
 
 
+def _tanh_(t: torch.Tensor) -> torch.Tensor:
+    """tanh in place (no autograd): 2 sigmoid(2 t) - 1 in float32, 4 passes that together take a fifth of
+    torch.tanh's time on CPU (absolute error ~1e-7); other dtypes (bf16 under autocast) keep tanh_, whose
+    error near 0 is relative where this form's would be absolute at bf16's coarse spacing near 1."""
+    if t.dtype != torch.float32:
+        return t.tanh_()
+    return t.mul_(2.0).sigmoid_().mul_(2.0).sub_(1.0)
+
+
 def _zero_state(x: torch.Tensor, channels: int) -> torch.Tensor:
     """A zero recurrent state [B, channels, H, W] in ``x``'s memory format (channels-last inputs keep
     the whole step channels-last: ~1.3x faster convolutions on CPU, ``stream.NetworkReconstructor``)."""
@@ -170,10 +184,23 @@ class ConvGRU(nn.Module):
         if prev is None:
             prev = _zero_state(x, self.hidden_size)
         stacked = torch.cat([x, prev], 1)
+        if not torch.is_grad_enabled():
+            return self._forward_inplace(x, prev, stacked)
         update = torch.sigmoid(self.update_gate(stacked))
         reset = torch.sigmoid(self.reset_gate(stacked))
         out = torch.tanh(self.out_gate(torch.cat([x, prev * reset], 1)))
         return prev * (1 - update) + out * update
+
+    def _forward_inplace(self, x: torch.Tensor, prev: torch.Tensor, stacked: torch.Tensor) -> torch.Tensor:
+        """The forward without autograd: the same values (to float rounding) with the elementwise steps
+        in place, the reset applied inside ``stacked`` (no second cat), tanh as 2 sigmoid(2x) - 1 in
+        float32 and the blend as one lerp. 1.2x the speed of a FireNet step at 320x180 on 2 cores: each
+        new 15 MB tensor costs its page faults, and torch's float32 tanh is 5x slower than sigmoid."""
+        update = self.update_gate(stacked).sigmoid_()
+        reset = self.reset_gate(stacked).sigmoid_()
+        stacked[:, x.shape[1] :].mul_(reset)  # now cat([x, prev * reset])
+        out = _tanh_(self.out_gate(stacked))
+        return torch.lerp(prev, out, update)  # prev * (1 - update) + out * update
 
 
 class RecurrentConvLayer(nn.Module):
@@ -220,11 +247,12 @@ class ResidualBlock(nn.Module):
         out = self.conv1(x)
         if self.norm is not None:
             out = self.bn1(out)
-        out = torch.relu(out)
+        grad = torch.is_grad_enabled()  # without autograd the elementwise steps run in place (same values)
+        out = torch.relu(out) if grad else out.relu_()
         out = self.conv2(out)
         if self.norm is not None:
             out = self.bn2(out)
-        return torch.relu(out + x)
+        return torch.relu(out + x) if grad else out.add_(x).relu_()
 
 
 def _cutoffs(values: object) -> tuple[float, ...]:

@@ -251,3 +251,46 @@ def test_average_checkpoints_cli(tmp_path) -> None:
     assert main(["e2v", "average", str(paths[0]), str(tmp_path / "other.pt"), "--out", str(tmp_path / "x.pt")]) == 1
     assert main(["e2v", "average", str(paths[0]), "--out", str(tmp_path / "y.pt")]) == 1
     assert not (tmp_path / "x.pt").exists() and not (tmp_path / "y.pt").exists()
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        (lambda: FireNet(FireNetConfig(hpf_inputs=(1.0,))), 3.0),  # weights large enough that the gates saturate
+        (lambda: E2VIDRecurrent(E2VIDConfig(recurrent_block_type="convgru", norm="BN")), 1.0),
+        (lambda: E2VIDRecurrent(E2VIDConfig(recurrent_block_type="convlstm")), 1.0),
+    ],
+    ids=["firenet", "e2vid-convgru-bn", "e2vid-convlstm"],
+)
+def test_inplace_inference_path_matches_autograd_path(make) -> None:
+    make, gain = make
+    """Without autograd the layers run their elementwise steps in place (ConvGRU: reset inside the
+    stacked input, tanh as 2 sigmoid(2x) - 1, one lerp): the same images and states over a sequence
+    as the autograd path, and neither the input nor the state passed in is changed."""
+    torch.manual_seed(0)
+    model = make().eval()
+    for p in model.parameters():
+        p.data.mul_(gain)
+    xs = [torch.randn(2, model.num_bins + len(model.cfg.hpf_inputs), 32, 48) for _ in range(4)]
+    s_grad = s_fast = None
+    for x in xs:
+        p_grad, s_grad = model(x, s_grad)  # grad mode: the reference path
+        assert p_grad.requires_grad
+        before_x = x.clone()
+        before_s = [t.clone() for t in torch.utils._pytree.tree_leaves(s_fast)] if s_fast is not None else None
+        with torch.no_grad():
+            p_fast, s_new = model(x, s_fast)
+        assert torch.equal(x, before_x)
+        if before_s is not None:  # the state handed in stays as it was
+            for a, b in zip(torch.utils._pytree.tree_leaves(s_fast), before_s):
+                assert torch.equal(a, b)
+        s_fast = s_new
+        assert _rel_err(p_fast, p_grad) < 1e-5
+    for a, b in zip(torch.utils._pytree.tree_leaves(s_fast), torch.utils._pytree.tree_leaves(s_grad)):
+        assert _rel_err(a, b) < 1e-5
+
+
+def _rel_err(a: torch.Tensor, b: torch.Tensor) -> float:
+    """max |a - b| over max |b| (float rounding of values that grow with the weights)"""
+    assert b.abs().max() > 0
+    return float((a - b.detach()).abs().max() / b.detach().abs().max())
