@@ -6,6 +6,16 @@ import functools
 import platform
 from pathlib import Path
 
+# numba's target for AVX2 code on an AVX-512 machine (bench/raster.py, bench/e2v_stage.py --avx2-code, with
+# NUMBA_CPU_NAME=haswell; the name alone keeps the host's features): Haswell's features (no ADX: Broadwell's),
+# every AVX-512 extension off
+NUMBA_AVX2_FEATURES = (
+    "+64bit,+aes,+avx,+avx2,+bmi,+bmi2,+cmov,+cx16,+f16c,+fma,+fsgsbase,+lzcnt,+mmx,+movbe,+pclmul,+popcnt,"
+    "+rdrnd,+sahf,+sse,+sse2,+sse3,+sse4.1,+sse4.2,+ssse3,+xsave,+xsaveopt,-avx512f,-avx512bw,-avx512cd,-avx512dq,"
+    "-avx512vl,-avx512vnni,-avx512bf16,-avx512vbmi,-avx512vbmi2,-avx512bitalg,-avx512vpopcntdq,-avx512ifma,"
+    "-avx512fp16,-avx512vp2intersect"
+)
+
 
 def parse_cpu_flags(cpuinfo: str) -> frozenset[str]:
     """The feature flags of /proc/cpuinfo's text: its first line named exactly ``flags`` (x86; empty if none)."""

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -38,6 +39,13 @@ import tyro
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from asyncevgs.sysinfo import NUMBA_AVX2_FEATURES, cpu_isa, has_native_bf16  # noqa: E402
+
+AVX2_CODE = "--avx2-code" in sys.argv
+if AVX2_CODE:  # before oneDNN (torch) and numba load: they read these once
+    os.environ.update(ONEDNN_MAX_CPU_ISA="AVX2", ATEN_CPU_CAPABILITY="avx2", NUMBA_CPU_NAME="haswell",
+                      NUMBA_CPU_FEATURES=NUMBA_AVX2_FEATURES)  # fmt: skip
+
 # asyncevgs before torch (imported in main): asyncevgs sets OMP_WAIT_POLICY=PASSIVE for torch's OpenMP, as in `e2v run`
 from asyncevgs.e2v.metrics import ssim  # noqa: E402
 from asyncevgs.e2v.run import E2VRunConfig, run_e2v  # noqa: E402
@@ -45,7 +53,6 @@ from asyncevgs.events import open_events  # noqa: E402
 from asyncevgs.fileio import write_json  # noqa: E402
 from asyncevgs.poses.folder import read_e2v_frames  # noqa: E402
 from asyncevgs.scene import load_scene  # noqa: E402
-from asyncevgs.sysinfo import cpu_isa, has_native_bf16  # noqa: E402
 
 RESULTS = REPO / "bench" / "results"
 VARIANTS = {  # schedule name -> E2VRunConfig fields
@@ -64,11 +71,16 @@ SCENES = {  # name -> (cache folder under bench/results/scenes/, SimConfig field
 @dataclass
 class Args:
     scenes: tuple[Literal["demo", "large"], ...] = ("demo", "large")
-    precisions: tuple[Literal["fp32", "bf16"], ...] = ("fp32", "bf16")  # bf16 is skipped where the CPU has no native bf16
+    # bf16 is skipped where the CPU has no native bf16 (and with --avx2-code); int8: FireNet's convolutions in oneDNN int8
+    precisions: tuple[Literal["fp32", "bf16", "int8"], ...] = ("fp32", "bf16", "int8")
     every_window: bool = False  # also the old schedule (--fine-windows None: the network sees every window; slow)
     ensemble_variants: bool = False  # also fp32 with the mirror ensemble on the last 4 / 2 fine windows and without it
     repeats: int = 1  # runs per variant, in turn; each row keeps the fastest
     threads: int = 2  # torch threads
+    # AVX2 code on an AVX-512 CPU: oneDNN capped at AVX2 (ONEDNN_MAX_CPU_ISA: the convolutions), torch's own kernels
+    # at AVX2 (ATEN_CPU_CAPABILITY) and numba compiling for Haswell (bench/raster.py's --avx2-code): the code that
+    # the CPUs without AVX-512, most users', run
+    avx2_code: bool = False
     name: str = "e2v_stage"  # results file: bench/results/NAME.json
 
 
@@ -99,8 +111,13 @@ def main(a: Args) -> int:
     if a.repeats < 1:
         print("--repeats must be >= 1", file=sys.stderr)
         return 2
-    isa, bf16 = cpu_isa(), has_native_bf16()
-    print(f"CPU vector ISA: {isa}, native bf16: {bf16}, {a.threads} torch threads")
+    isa, bf16 = cpu_isa(), has_native_bf16() and not a.avx2_code
+    code = "AVX2 (oneDNN and torch capped, numba for Haswell)" if a.avx2_code else "host"
+    if a.avx2_code:
+        import torch
+
+        print(f"torch CPU capability: {torch.backends.cpu.get_cpu_capability()}")
+    print(f"CPU vector ISA: {isa}, native bf16: {has_native_bf16()}, code: {code}, {a.threads} torch threads")
     rows = []
     for name in a.scenes:
         scene = ensure_scene(name)
@@ -129,7 +146,8 @@ def main(a: Args) -> int:
                 if (prec, sched) not in best or wall < best[(prec, sched)]["seconds"]:
                     best[(prec, sched)] = dict(scene=name, precision=prec, schedule=sched, seconds=wall, windows=s["windows"],
                                                events=n_events, network=s["network"], ensemble=meta["ensemble"],
-                                               fusion=meta["fusion"], frames=s["num_frames"], out=str(out), isa=isa)  # fmt: skip
+                                               fusion=meta["fusion"], frames=s["num_frames"], out=str(out), isa=isa,
+                                               code=code, int8=meta.get("int8"))  # fmt: skip
         ref = best.get(("fp32", "default"))
         if ref is not None:
             x, tx = _frames(Path(ref["out"]))
@@ -148,7 +166,8 @@ def main(a: Args) -> int:
         print(f"| {r['scene']} | {r['events'] / 1e6:.1f} M | {r['precision']} | {r['schedule']} | {r['network']} | {r['windows']} | "
               f"{r['seconds']:.1f} | {'-' if sv is None else f'{sv:.4f}'} |")  # fmt: skip
     path = RESULTS / f"{a.name}.json"
-    write_json(path, {"isa": isa, "native_bf16": bf16, "threads": a.threads, "repeats": a.repeats, "rows": rows})
+    write_json(path, {"isa": isa, "native_bf16": has_native_bf16(), "code": code, "threads": a.threads, "repeats": a.repeats,
+                      "rows": rows})  # fmt: skip
     print(f"wrote {path}")
     return 0
 

@@ -32,15 +32,9 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
+from asyncevgs.sysinfo import NUMBA_AVX2_FEATURES as AVX2_FEATURES  # noqa: E402
 from asyncevgs.sysinfo import cpu_isa  # noqa: E402
 
-# numba's target for --avx2-code: Haswell's features (no ADX: Broadwell's), every AVX-512 extension off
-AVX2_FEATURES = (
-    "+64bit,+aes,+avx,+avx2,+bmi,+bmi2,+cmov,+cx16,+f16c,+fma,+fsgsbase,+lzcnt,+mmx,+movbe,+pclmul,+popcnt,"
-    "+rdrnd,+sahf,+sse,+sse2,+sse3,+sse4.1,+sse4.2,+ssse3,+xsave,+xsaveopt,-avx512f,-avx512bw,-avx512cd,-avx512dq,"
-    "-avx512vl,-avx512vnni,-avx512bf16,-avx512vbmi,-avx512vbmi2,-avx512bitalg,-avx512vpopcntdq,-avx512ifma,"
-    "-avx512fp16,-avx512vp2intersect"
-)
 SIZES = {"160x90": (160, 90), "320x180": (320, 180), "640x360": (640, 360)}
 NS = (10_000, 30_000, 100_000)
 TORCH_CONFIGS = [(10_000, "160x90"), (10_000, "320x180"), (30_000, "320x180")]

@@ -45,8 +45,8 @@ class Run:
     balance_prior: float = 20.0
     """--balance: pseudo-events added to both polarities' counts (pixels with few events keep weights near 1)"""
     hpf_cutoff_hz: float = 5.0  # hpf method: cutoff frequency in Hz (alpha = 2 pi f rad/s)
-    precision: Literal["auto", "fp32", "bf16"] = "auto"
-    """the network's arithmetic: auto: bf16 where the CPU computes it natively (AVX512_BF16 / AMX: 1.4-1.6x at 320x180, held-out SSIM -0.0002), else fp32; bf16 elsewhere is emulated and slower"""
+    precision: Literal["auto", "fp32", "bf16", "int8"] = "auto"
+    """the network's arithmetic: auto: bf16 where the CPU computes it natively (AVX512_BF16 / AMX: 1.4-1.6x at 320x180, held-out SSIM -0.0002), else int8 (x86: FireNet's convolutions in oneDNN int8 after a float32 calibration on the stream's first 16 calls; held-out SSIM -0.0005), else fp32; bf16 elsewhere is emulated and slower"""
     threads: int = 2  # torch CPU threads
     seed: int = 0  # no randomness is used; kept for the uniform interface
 
@@ -70,7 +70,7 @@ class Run:
         net = f", {summary['network']} network" if summary["network"] else ""
         net += f" + {summary['fusion']['cutoff_hz']:g} Hz filter fused" if summary["fusion"] else ""
         net += ", polarity-balanced" if summary["balance"] else ""
-        net += ", bf16" if summary.get("precision") == "bf16" else ""
+        net += f", {summary['precision']}" if summary.get("precision") in ("bf16", "int8") else ""
         print(
             f"wrote {summary['num_frames']} frames to {self.out} ({summary['seconds']:.1f} s; {summary['windows']} windows, reconstructed at {summary['windows_per_second']:.1f}/s{net})"
         )

@@ -435,14 +435,18 @@ class FireNet(nn.Module):
         s1 = self.G1(x, s1)
         x = self.R1(s1)
         s2 = self.G2(x, s2)
-        x = self.R2(s2)
+        return self.readout(self.R2(s2), voxel), [s1, s2]
+
+    def readout(self, x: torch.Tensor, voxel: torch.Tensor) -> torch.Tensor:
+        """The image [B, 1, H, W] from the last block's features x [B, C, H, W] (and the hpf skip's
+        channels of ``voxel``); ``int8.Int8FireNet`` shares it."""
         img = self.pred(x)
         if self.cfg.hpf_skip:
             L = voxel[:, self.cfg.num_bins :]  # [B, K, H, W] hpf log states
             g = torch.softmax(self.gate(torch.log(L.std((2, 3)) + 0.01)), dim=1)[:, :, None, None]
             self.last_correction = img  # [B, 1, H, W], read by the training loss (LossConfig.w_correction)
             img = img + (g * L * self.skip_scale[None, :, None, None]).sum(1, keepdim=True) + self.skip_bias
-        return (self._final(img) if self._final is not None else img), [s1, s2]
+        return self._final(img) if self._final is not None else img
 
     def config_dict(self) -> dict[str, Any]:
         return asdict(self.cfg)

@@ -72,7 +72,7 @@ from asyncevgs.fileio import write_image, write_json
 
 Method = Literal["learned", "hpf", "checkpoint"]
 Network = Literal["auto", "general", "clean"]
-Precision = Literal["auto", "fp32", "bf16"]
+Precision = Literal["auto", "fp32", "bf16", "int8"]
 
 
 @dataclass
@@ -109,7 +109,9 @@ class E2VRunConfig:
     hpf_cutoff_hz: float = 5.0  # hpf cutoff (alpha = 2 pi f rad/s)
     hpf_contrast: float | None = None  # hpf per-event log step; None: the scene's threshold, else 0.2
     # the network's arithmetic: bf16 autocast (AVX512_BF16, 320x180: 1.4-1.6x the speed, held-out SSIM -0.0002;
-    # at 160x90 no faster), fp32, or auto: bf16 where the CPU computes it natively (sysinfo.has_native_bf16), else fp32
+    # at 160x90 no faster), fp32, int8 (FireNet's gate and residual convolutions in oneDNN int8 after a
+    # float32 calibration on the stream's first calls: int8.py), or auto: bf16 where the CPU computes it
+    # natively (sysinfo.has_native_bf16), else fp32
     precision: Precision = "auto"
     threads: int = 2  # torch CPU threads
     progress: bool = True  # tqdm bar on stderr
@@ -117,22 +119,25 @@ class E2VRunConfig:
     def to_json(self) -> str:
         """The options that decide the frames, as JSON (for caches keyed on what the stage computes):
         all but ``threads`` and ``progress`` (how it runs, not what it writes). ``precision`` enters
-        resolved for this CPU, and only where it is bf16 (fp32 frames keep the keys they had before the
-        option existed)."""
+        resolved for this CPU, and only where it is not fp32 (fp32 frames keep the keys they had before
+        the option existed)."""
         d = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("threads", "progress", "precision")}
-        if resolve_precision(self.precision) == "bf16":
-            d["precision"] = "bf16"
+        if resolve_precision(self.precision) != "fp32":
+            d["precision"] = resolve_precision(self.precision)
         return json.dumps(d, sort_keys=True, default=str)
 
 
-def resolve_precision(p: Precision) -> Literal["fp32", "bf16"]:
-    """``auto`` -> bf16 where the CPU has native bf16, else fp32; the others as they are."""
-    if p not in ("auto", "fp32", "bf16"):
-        raise InputError(f"unknown --precision {p!r} (auto | fp32 | bf16)")
+def resolve_precision(p: Precision) -> Literal["fp32", "bf16", "int8"]:
+    """``auto`` -> bf16 where the CPU has native bf16, else int8 where torch has oneDNN's int8
+    convolution (x86 builds), else fp32; the others as they are. (A run falls back from auto's int8 to
+    fp32 for a network that int8 does not cover: ``_with_precision``.)"""
+    if p not in ("auto", "fp32", "bf16", "int8"):
+        raise InputError(f"unknown --precision {p!r} (auto | fp32 | bf16 | int8)")
     if p == "auto":
+        from asyncevgs.e2v.int8 import int8_available
         from asyncevgs.sysinfo import has_native_bf16
 
-        return "bf16" if has_native_bf16() else "fp32"
+        return "bf16" if has_native_bf16() else "int8" if int8_available() else "fp32"
     return p
 
 
@@ -170,6 +175,21 @@ def _model_for(cfg: E2VRunConfig, which: Literal["general", "clean"]) -> torch.n
             raise InputError("--method checkpoint needs --checkpoint PATH")
         return load_checkpoint(cfg.checkpoint)
     raise InputError(f"no model for method {cfg.method!r}")
+
+
+def _with_precision(model: torch.nn.Module, precision: str, asked: str) -> tuple[torch.nn.Module, str]:
+    """The model as it runs at ``precision`` (int8: ``int8.Int8FireNet``, inside the mirror ensemble), and
+    the precision it runs at: ``auto``'s int8 falls back to fp32 for a network int8 does not cover (E2VID)."""
+    if precision != "int8":
+        return model, precision
+    from asyncevgs.e2v.int8 import Int8FireNet
+    from asyncevgs.e2v.models import FireNet
+
+    inner = model.model if isinstance(model, FlipEnsemble) else model
+    if asked == "auto" and not isinstance(inner, FireNet):
+        return model, "fp32"
+    q = Int8FireNet(inner)  # refuses other networks
+    return (FlipEnsemble(q) if isinstance(model, FlipEnsemble) else q), "int8"
 
 
 def _pick_network(cfg: E2VRunConfig, chunks: Chunks, W: int, H: int) -> tuple[Literal["general", "clean"], GateResult | None]:
@@ -261,9 +281,10 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
     num_frames = cfg.num_frames if cfg.num_frames is not None else num_frames
     W, H = int(width), int(height)
     which, gate = _pick_network(cfg, chunks, W, H)
-    model = None if cfg.method == "hpf" else _model_for(cfg, which)
+    model = precision = None
+    if cfg.method != "hpf":
+        model, precision = _with_precision(_model_for(cfg, which), resolve_precision(cfg.precision), cfg.precision)
     times = None if cfg.times_us is None else check_times(cfg.times_us)
-    precision = None if cfg.method == "hpf" else resolve_precision(cfg.precision)
     balance, gate = _balance_on(cfg, gate, chunks, W, H)
     # count, first and last time, the counts at the times and each pixel's ON / OFF counts
     sc = scan(chunks(), times, (W, H) if balance else None)
@@ -326,6 +347,9 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
         "balance": balance_summary(gains, cfg.balance),
         "precision": precision,
     }
+    if precision == "int8":  # the calibration and the features' peak over their range, kept up to date by the network
+        net = model.model if isinstance(model, FlipEnsemble) else model
+        meta["int8"] = net.stats  # type: ignore[union-attr]
     return E2VStream(
         reconstruct_stream(steps, recon, on_window), n_windows, which if cfg.method == "learned" else None, gate, meta
     )
@@ -402,6 +426,7 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         "hpf": m["hpf"],
         "balance": m["balance"],
         "precision": m["precision"],
+        **({"int8": dict(m["int8"])} if "int8" in m else {}),
         "preprocess": dataclasses.asdict(cfg.preprocess_cfg) if cfg.preprocess else None,
         "frames": [{"file": e["file"], **{kk: vv for kk, vv in e.items() if kk != "file"}} for e in entries],
     }

@@ -1,0 +1,180 @@
+"""int8 inference (``e2v/int8.py``): the quantiser against its torch reference, the oneDNN convolution
+against the float convolution of its quantised operands, the network against float32 FireNet, and
+``e2v run --precision int8``."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from asyncevgs.e2v import int8 as q8
+from asyncevgs.e2v.evaluate import reconstruct_as_run
+from asyncevgs.e2v.models import E2VIDConfig, E2VIDRecurrent, FireNet, FireNetConfig
+from asyncevgs.e2v.run import E2VRunConfig
+from asyncevgs.e2v.training.data import SequenceConfig, make_sequence
+from asyncevgs.errors import InputError
+
+pytestmark = pytest.mark.skipif(not q8.int8_available(), reason="this torch has no oneDNN int8 convolution")
+CL = torch.channels_last
+
+
+def _inv(c: int, seed: int) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(20.0, 130.0, c).astype(np.float32)
+
+
+@pytest.mark.parametrize("layout", ["channels_last", "contiguous"])
+def test_quant_cat_matches_its_reference(layout: str) -> None:
+    """Round half up, clamp to [0, 255] (values beyond the range included), the concatenation and the
+    reset product fused: equal to the torch reference (fastmath may move a value sitting on a rounding
+    boundary by one step)."""
+    g = torch.Generator().manual_seed(0)
+    a, b, r = (torch.randn(2, c, 9, 13, generator=g) * 3 for c in (5, 16, 16))
+    r = r.sigmoid()
+    if layout == "channels_last":
+        a, b, r = (t.contiguous(memory_format=CL) for t in (a, b, r))
+    for args in ((a, None, _inv(5, 1), None), (a, b, _inv(21, 2), None), (a, b, _inv(21, 3), r)):
+        got, want = q8.quant_cat(*args), q8.quant_cat_reference(*args)
+        assert got.shape == want.shape and got.dtype == torch.uint8 and got.is_contiguous(memory_format=CL)
+        d = (got.int() - want.int()).abs()
+        assert d.max() <= 1 and (d > 0).float().mean() < 1e-3
+        assert (want == 0).any() and (want == 255).any()  # the test reaches both clamps
+
+
+def _conv(cin: int, cout: int, k: int, seed: int) -> torch.nn.Conv2d:
+    torch.manual_seed(seed)
+    return torch.nn.Conv2d(cin, cout, k, padding=k // 2).eval()
+
+
+@pytest.mark.parametrize("relu", [False, True])
+def test_qconv_is_the_float_convolution_of_its_quantised_operands(relu: bool) -> None:
+    conv = _conv(32, 16, 3, 0)
+    inv = _inv(32, 4)
+    x = (torch.rand(2, 32, 15, 21) * 2 - 1) * torch.as_tensor(100.0 / inv)[None, :, None, None]  # inside the range
+    x = x.contiguous(memory_format=CL)
+    qc = q8.QConv(conv, inv, relu=relu)
+    qx = q8.quant_cat(x, None, inv)
+    with torch.no_grad():
+        y = qc(qx)
+        # the reference: weights W' = W / inv per input channel, quantised per output channel to W_MAX steps,
+        # against the integer inputs q - 128, in float64 (the int32 sums are exact)
+        w = conv.weight.double() / torch.as_tensor(inv, dtype=torch.float64)[None, :, None, None]
+        ws = w.abs().amax((1, 2, 3)) / q8.W_MAX
+        qw = torch.round(w / ws[:, None, None, None]).clamp(-q8.W_MAX, q8.W_MAX)
+        ref = torch.nn.functional.conv2d(qx.double() - q8.ZP, qw * ws[:, None, None, None], conv.bias.double(), padding=1)
+        ref = ref.relu() if relu else ref
+        flt = conv(x)
+        flt = flt.relu() if relu else flt
+    assert y.dtype == torch.float32 and y.shape == flt.shape
+    scale = float(flt.abs().max())
+    assert float((y.double() - ref).abs().max()) < 1e-5 * scale  # oneDNN computes exactly that
+    assert float((y - flt).abs().max()) < 0.05 * scale  # ... which is close to the float convolution
+    if relu:
+        assert (y >= 0).all()
+
+
+def test_weights_fit_avx2_without_vnni() -> None:
+    """CPUs without VNNI (AVX2) sum u8 x s8 pairs into int16 with saturation: with weights in [-63, 63] the
+    convolution gives the same numbers with oneDNN capped at AVX2 as on this CPU (with 127 it did not)."""
+    code = (
+        "import numpy as np, torch, sys\n"
+        "from asyncevgs.e2v import int8 as q8\n"
+        "torch.manual_seed(0)\n"
+        "c = torch.nn.Conv2d(32, 16, 3, padding=1).eval()\n"
+        "inv = np.full(32, 127.0, np.float32)\n"
+        "x = (torch.rand(1, 32, 24, 24) * 2 - 1).contiguous(memory_format=torch.channels_last)\n"
+        "with torch.no_grad():\n"
+        "    y = q8.QConv(c, inv)(q8.quant_cat(x, None, inv))\n"
+        "sys.stdout.write(y.numpy().tobytes().hex())\n"
+    )
+    outs = {}
+    for isa in ("", "AVX2"):
+        env = {k: v for k, v in os.environ.items() if k != "ONEDNN_MAX_CPU_ISA"}
+        if isa:
+            env["ONEDNN_MAX_CPU_ISA"] = isa
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+        outs[isa] = np.frombuffer(bytes.fromhex(r.stdout), np.float32)
+    assert outs[""].size == 16 * 24 * 24
+    np.testing.assert_allclose(outs["AVX2"], outs[""], rtol=0, atol=1e-5)
+
+
+def _voxels(n: int, seed: int) -> list[torch.Tensor]:
+    """Voxel-like inputs [1, 7, 24, 32]: sparse signed counts and two smooth log channels."""
+    g = torch.Generator().manual_seed(seed)
+    out = []
+    for _ in range(n):
+        v = torch.randn(1, 5, 24, 32, generator=g) * (torch.rand(1, 5, 24, 32, generator=g) < 0.2)
+        log = torch.randn(1, 2, 3, 4, generator=g).repeat_interleave(8, 2).repeat_interleave(8, 3)
+        out.append(torch.cat([v, log], 1).contiguous(memory_format=CL))
+    return out
+
+
+def _firenet() -> FireNet:
+    torch.manual_seed(3)
+    m = FireNet(FireNetConfig(final_activation="sigmoid", hpf_inputs=(1.0, 10.0), trunk_hpf=True))
+    with torch.no_grad():
+        for p in m.parameters():
+            p.mul_(2.0)  # a livelier net than the init: its ReLU features and gates move
+    return m.eval().to(memory_format=CL)
+
+
+def test_int8_firenet_calibrates_in_float32_then_follows_it() -> None:
+    fp = _firenet()
+    q = q8.Int8FireNet(_firenet(), calib_steps=3, check_every=1)
+    xs = _voxels(12, 0)
+    sf = sq = None
+    errs = []
+    with torch.inference_mode():
+        for i, x in enumerate(xs):
+            pf, sf = fp(x, sf)
+            pq, sq = q(x, sq)
+            if i < 3:  # calibration: the float32 network itself
+                assert torch.equal(pf, pq) and all(torch.equal(a, b) for a, b in zip(sf, sq))
+            else:
+                errs.append(float((pf - pq).abs().max()))
+                assert all(float(s.abs().max()) <= 1.0 for s in sq)  # the states the scales assume
+    assert q.stats["calls"] == 12 and 0.0 < q.stats["peak"]
+    assert 0.0 < max(errs) < 0.03  # int8 did run, and follows the float32 images
+
+
+def test_int8_refuses_what_it_cannot_run() -> None:
+    with pytest.raises(InputError, match="FireNet"):
+        q8.Int8FireNet(E2VIDRecurrent(E2VIDConfig()))
+    q = q8.Int8FireNet(_firenet(), calib_steps=0)
+    with pytest.raises(InputError, match="inference"):
+        q(_voxels(1, 1)[0], None)  # autograd on
+
+
+def test_run_int8_follows_fp32_and_auto_picks_it_without_native_bf16(monkeypatch, tmp_path) -> None:
+    from asyncevgs.e2v import run as e2v_run
+    from asyncevgs.e2v.checkpoint import save_checkpoint
+
+    seq = make_sequence(5, SequenceConfig(width=40, height=30, num_windows=40, noise="clean"), "heldout")
+    times = seq.t_end_us[[19, 39]]
+    cfg = E2VRunConfig(network="clean", events_per_window=60)
+    fp32 = reconstruct_as_run(seq.events, 40, 30, times, 0.2, dataclasses.replace(cfg, precision="fp32"))
+    i8 = reconstruct_as_run(seq.events, 40, 30, times, 0.2, dataclasses.replace(cfg, precision="int8"))
+    assert i8.meta["precision"] == "int8" and i8.meta["ensemble"] == "flips"
+    assert i8.meta["int8"]["calls"] > i8.meta["int8"]["calib_steps"]  # past the calibration
+    assert not np.array_equal(i8.images, fp32.images)
+    assert np.abs(i8.images - fp32.images).max() < 0.05
+    # auto: bf16 where native, else int8 where oneDNN has it, else fp32
+    for native, avail, want in ((True, True, "bf16"), (False, True, "int8"), (False, False, "fp32")):
+        monkeypatch.setattr("asyncevgs.sysinfo.has_native_bf16", lambda n=native: n)
+        monkeypatch.setattr("asyncevgs.e2v.int8.int8_available", lambda a=avail: a)
+        assert e2v_run.resolve_precision("auto") == want
+    # auto's int8 falls back to fp32 for E2VID; asked for by name it is refused
+    monkeypatch.setattr("asyncevgs.sysinfo.has_native_bf16", lambda: False)
+    monkeypatch.setattr("asyncevgs.e2v.int8.int8_available", lambda: True)
+    ck = tmp_path / "e2vid.pt"
+    save_checkpoint(ck, E2VIDRecurrent(E2VIDConfig(base_num_channels=8, num_encoders=2, num_residual_blocks=1)))
+    e = dataclasses.replace(cfg, method="checkpoint", checkpoint=ck)
+    auto = reconstruct_as_run(seq.events, 40, 30, times, 0.2, dataclasses.replace(e, precision="auto"))
+    assert auto.meta["precision"] == "fp32" and "int8" not in auto.meta
+    with pytest.raises(InputError, match="FireNet"):
+        reconstruct_as_run(seq.events, 40, 30, times, 0.2, dataclasses.replace(e, precision="int8"))
