@@ -59,7 +59,9 @@ class PipelineConfig:
     e2v_method: str = "learned"  # e2v run --method (learned or hpf)
     e2v_fine_windows: int | None = schedule.FINE_WINDOWS  # e2v run --fine-windows (None: every window, slower)
     e2v_balance: str = "auto"  # e2v run --balance (auto | on | off: the per-pixel polarity balance)
-    e2v_precision: str = "auto"  # e2v run --precision (auto: bf16 where the CPU has it natively, else int8 | fp32 | bf16 | int8)
+    e2v_precision: str = (
+        "auto"  # e2v run --precision: auto (bf16 where the CPU has it natively, else int8 on x86), fp32, bf16, int8
+    )
     max_steps: int | None = None  # cap on the training steps (asyncevgs train --max-steps)
     seed: int = 0
 

@@ -1,6 +1,7 @@
 """The E2V stage's wall time end to end (``e2v run`` as the pipeline calls it), per precision.
 
-    .venv/bin/python bench/e2v_stage.py                      # demo + large scene, fp32 and bf16 (where native)
+    .venv/bin/python bench/e2v_stage.py                      # demo + large scene, fp32, bf16 (where native), int8
+    .venv/bin/python bench/e2v_stage.py --precisions fp32 int8 --avx2-code   # the code an AVX2-only CPU runs
     .venv/bin/python bench/e2v_stage.py --scenes demo --every-window
     .venv/bin/python bench/e2v_stage.py --scenes large --precisions fp32 --ensemble-variants   # fp32's time levers
 
@@ -16,8 +17,8 @@ Scenes (simulated once, cached under bench/results/scenes/):
 Each run is ``run_e2v`` with the defaults of ``e2v run`` and ``--num-frames`` 2x the RGB frames (as
 ``asyncevgs run`` and the demo call it): reading, the noise gate, the scan, the network, fusion,
 preprocessing and PNG writing. The frames' quality is what ``bench/e2v.py`` scores (held-out 3D set,
-same code path, per precision: the model card); here the fp32 and bf16 frames of one scene are
-compared with each other (SSIM of the written PNGs). Each row is the fastest of ``--repeats`` runs;
+same code path, per precision: the model card); here each variant's frames of a scene are compared
+with its fp32 default frames (SSIM of the written PNGs). Each row is the fastest of ``--repeats`` runs;
 variants run in turn, so the first does not alone pay for cold caches when repeats > 1. Compare rows
 of one run only (the machine's speed varies by the hour). JSON: bench/results/<name>.json.
 """

@@ -21,6 +21,7 @@ GRU's concatenation and its reset product; :func:`quant_cat_reference` is its pu
 
 from __future__ import annotations
 
+import platform
 from typing import Any
 
 import numba as nb
@@ -28,6 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from asyncevgs.e2v.models import FireNet, tanh_, zero_state
 from asyncevgs.errors import InputError
 
 # weights in [-63, 63] (7 bits): CPUs without VNNI (AVX2) multiply u8 x s8 pairs into int16 with saturation
@@ -96,8 +98,11 @@ class QConv:
     the input scales ``1 / inv`` folded into the weights; returns float32 (``relu``: fused)."""
 
     def __init__(self, conv: nn.Conv2d, inv: np.ndarray, relu: bool = False):
-        if conv.groups != 1 or conv.padding_mode != "zeros":
-            raise InputError("int8 convolutions need groups 1 and zero padding")
+        if conv.groups != 1 or conv.padding_mode != "zeros" or isinstance(conv.padding, str):
+            raise InputError(
+                f"int8 convolutions need groups 1 and explicit zero padding, got groups {conv.groups}, "
+                f"padding {conv.padding!r} ({conv.padding_mode})"
+            )
         w = conv.weight.detach().float() / torch.as_tensor(inv, dtype=torch.float32)[None, :, None, None]
         ws = (w.abs().amax((1, 2, 3)) / W_MAX).clamp_min(1e-12)
         qw = torch.round(w / ws[:, None, None, None]).clamp(-W_MAX, W_MAX).to(torch.int8)
@@ -126,8 +131,12 @@ def _channel_max(x: torch.Tensor) -> torch.Tensor:
 
 
 def int8_available() -> bool:
-    """Whether this torch has oneDNN's int8 convolution (x86 builds do)."""
-    return bool(torch.backends.mkldnn.is_available()) and hasattr(torch.ops.onednn, "qconv_pointwise")
+    """Whether this machine runs oneDNN's int8 convolution: an x86 CPU with AVX2 and a torch built with
+    oneDNN (ARM builds have oneDNN too, but this path is tested on x86 only)."""
+    from asyncevgs.sysinfo import cpu_flags
+
+    x86 = platform.machine().lower() in ("x86_64", "amd64") and "avx2" in cpu_flags()
+    return x86 and bool(torch.backends.mkldnn.is_available()) and hasattr(torch.ops.onednn, "qconv_pointwise")
 
 
 class Int8FireNet(nn.Module):
@@ -135,24 +144,29 @@ class Int8FireNet(nn.Module):
     convolutions after ``calib_steps`` float32 calls that calibrate the ReLU features' scales.
 
     ``stats`` (a dict kept up to date, frames.json's ``int8``): ``calib_steps``, ``margin``, ``calls`` (made
-    so far) and ``peak``: the largest ReLU feature over its range on the checked calls (> 1: some values
-    were clamped)."""
+    so far), ``built`` (the int8 convolutions ran) and ``peak``: the largest ReLU feature over its range
+    on the checked calls (> 1: some values were clamped; None before the first check)."""
 
     def __init__(self, model: nn.Module, calib_steps: int = 16, margin: float = 1.5, check_every: int = 8):
         super().__init__()
-        from asyncevgs.e2v.models import FireNet
-
         if not isinstance(model, FireNet):
             raise InputError(f"--precision int8 runs FireNet networks only, not {type(model).__name__}")
         if model.cfg.kernel_size % 2 != 1:
-            raise InputError("--precision int8 needs an odd kernel size")
+            raise InputError(f"--precision int8 needs an odd kernel size, got {model.cfg.kernel_size}")
         if not int8_available():
-            raise InputError("--precision int8 needs a torch with oneDNN (x86 builds); use fp32")
+            raise InputError("--precision int8 needs an x86 CPU with AVX2 and a torch with oneDNN; use fp32")
+        if calib_steps < 1 or not margin > 0 or check_every < 1:
+            raise InputError(
+                f"int8 calibration needs calib_steps >= 1, margin > 0, check_every >= 1; got {calib_steps}, {margin}, {check_every}"
+            )
         self.model = model.eval()
         self.cfg, self.arch = model.cfg, model.arch
         self.calib_steps, self.margin = int(calib_steps), float(margin)
-        self.check_every = max(1, int(check_every))
-        self.stats: dict[str, Any] = {"calib_steps": self.calib_steps, "margin": self.margin, "calls": 0, "peak": 0.0}
+        self.check_every = int(check_every)
+        # calls: forward calls (a mirror ensemble's batch of 4 and its plain copy's batch of 1 alike); built:
+        # whether the int8 convolutions ran (a stream of <= calib_steps calls stays float32); peak: None until checked
+        self.stats: dict[str, Any] = {"calib_steps": self.calib_steps, "margin": self.margin, "calls": 0, "built": False,
+                                      "peak": None}  # fmt: skip
         c = model.cfg.base_num_channels
         self._amax = {k: torch.zeros(c) for k in ("G1", "R1", "G2", "R2")}  # per-channel max of the ReLU inputs
         self._q: dict[str, Any] | None = None
@@ -168,7 +182,9 @@ class Int8FireNet(nn.Module):
         m, c = self.model, self.cfg.base_num_channels
         state = np.full(c, 127.0, np.float32)  # GRU states: |h| <= 1
 
-        self._top = {k: (a * self.margin).clamp_min(1e-6) for k, a in self._amax.items()}
+        # a channel silent during calibration gets a twentieth of its layer's range, not a vanishing one
+        self._top = {k: torch.maximum(a, 0.05 * a.max()).mul(self.margin).clamp_min(1e-6) for k, a in self._amax.items()}
+        self.stats["built"] = True
 
         def feat(key: str) -> np.ndarray:  # ReLU features: [0, margin * amax] in the 127 steps above the zero point
             return (127.0 / self._top[key].numpy()).astype(np.float32)
@@ -185,20 +201,18 @@ class Int8FireNet(nn.Module):
 
     def _check(self, key: str, x: torch.Tensor) -> None:
         if self.stats["calls"] % self.check_every == 0:
-            self.stats["peak"] = max(self.stats["peak"], float((_channel_max(x) / self._top[key]).max()))
+            self.stats["peak"] = max(self.stats["peak"] or 0.0, float((_channel_max(x) / self._top[key]).max()))
 
     def _gru(self, g: str, x: torch.Tensor, prev: torch.Tensor | None) -> torch.Tensor:
-        from asyncevgs.e2v.models import _tanh_, _zero_state
-
         inv, upd, rst, out = self._q[g]  # type: ignore[index]
         if prev is None:
-            prev = _zero_state(x, self.cfg.base_num_channels)
+            prev = zero_state(x, self.cfg.base_num_channels)
         self._check(g, x)
         q1 = quant_cat(x, prev, inv)
         update = upd(q1).sigmoid_()
         reset = rst(q1).sigmoid_()
         q2 = quant_cat(x, prev, inv, reset)
-        return torch.lerp(prev, _tanh_(out(q2)), update)
+        return torch.lerp(prev, tanh_(out(q2)), update)
 
     def _res(self, r: str, s: torch.Tensor) -> torch.Tensor:
         inv1, conv1, inv2, conv2 = self._q[r]  # type: ignore[index]
@@ -209,7 +223,7 @@ class Int8FireNet(nn.Module):
 
     def forward(self, voxel: torch.Tensor, states: list | None = None) -> tuple[torch.Tensor, list]:
         if torch.is_grad_enabled():
-            raise InputError("Int8FireNet is for inference: call it under torch.no_grad() / inference_mode()")
+            raise RuntimeError("Int8FireNet is for inference: call it under torch.no_grad() / inference_mode()")
         m = self.model
         self.stats["calls"] += 1
         if self._q is None and self.stats["calls"] <= self.calib_steps:

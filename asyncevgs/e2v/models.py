@@ -130,7 +130,7 @@ class UpsampleConvLayer(_NormAct):
         return self._finish(self.conv2d(F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)))
 
 
-def _tanh_(t: torch.Tensor) -> torch.Tensor:
+def tanh_(t: torch.Tensor) -> torch.Tensor:
     """tanh in place (no autograd): 2 sigmoid(2 t) - 1 in float32, 4 passes that together take a fifth of
     torch.tanh's time on CPU (absolute error ~1e-7); other dtypes (bf16 under autocast) keep tanh_, whose
     error near 0 is relative where this form's would be absolute at bf16's coarse spacing near 1."""
@@ -139,7 +139,7 @@ def _tanh_(t: torch.Tensor) -> torch.Tensor:
     return t.mul_(2.0).sigmoid_().mul_(2.0).sub_(1.0)
 
 
-def _zero_state(x: torch.Tensor, channels: int) -> torch.Tensor:
+def zero_state(x: torch.Tensor, channels: int) -> torch.Tensor:
     """A zero recurrent state [B, channels, H, W] in ``x``'s memory format (channels-last inputs keep
     the whole step channels-last: ~1.3x faster convolutions on CPU, ``stream.NetworkReconstructor``)."""
     z = x.new_zeros(x.shape[0], channels, *x.shape[2:])
@@ -157,7 +157,7 @@ class ConvLSTM(nn.Module):
 
     def forward(self, x: torch.Tensor, prev: tuple[torch.Tensor, torch.Tensor] | None) -> tuple[torch.Tensor, torch.Tensor]:
         if prev is None:
-            z = _zero_state(x, self.hidden_size)
+            z = zero_state(x, self.hidden_size)
             prev = (z, z)
         h, c = prev
         i, f, o, g = self.Gates(torch.cat([x, h], 1)).chunk(4, 1)
@@ -182,7 +182,7 @@ class ConvGRU(nn.Module):
 
     def forward(self, x: torch.Tensor, prev: torch.Tensor | None) -> torch.Tensor:
         if prev is None:
-            prev = _zero_state(x, self.hidden_size)
+            prev = zero_state(x, self.hidden_size)
         stacked = torch.cat([x, prev], 1)
         if not torch.is_grad_enabled():
             return self._forward_inplace(x, prev, stacked)
@@ -199,7 +199,9 @@ class ConvGRU(nn.Module):
         update = self.update_gate(stacked).sigmoid_()
         reset = self.reset_gate(stacked).sigmoid_()
         stacked[:, x.shape[1] :].mul_(reset)  # now cat([x, prev * reset])
-        out = _tanh_(self.out_gate(stacked))
+        out = tanh_(self.out_gate(stacked))
+        if out.dtype != prev.dtype:  # lerp needs one dtype (the autograd path promotes)
+            out, update = out.to(prev.dtype), update.to(prev.dtype)
         return torch.lerp(prev, out, update)  # prev * (1 - update) + out * update
 
 

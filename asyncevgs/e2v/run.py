@@ -111,7 +111,7 @@ class E2VRunConfig:
     # the network's arithmetic: bf16 autocast (AVX512_BF16, 320x180: 1.4-1.6x the speed, held-out SSIM -0.0002;
     # at 160x90 no faster), fp32, int8 (FireNet's gate and residual convolutions in oneDNN int8 after a
     # float32 calibration on the stream's first calls: int8.py), or auto: bf16 where the CPU computes it
-    # natively (sysinfo.has_native_bf16), else fp32
+    # natively (sysinfo.has_native_bf16), else int8 (x86 with AVX2, FireNet), else fp32
     precision: Precision = "auto"
     threads: int = 2  # torch CPU threads
     progress: bool = True  # tqdm bar on stderr
@@ -188,7 +188,12 @@ def _with_precision(model: torch.nn.Module, precision: str, asked: str) -> tuple
     inner = model.model if isinstance(model, FlipEnsemble) else model
     if asked == "auto" and not isinstance(inner, FireNet):
         return model, "fp32"
-    q = Int8FireNet(inner)  # refuses other networks
+    try:
+        q = Int8FireNet(inner)  # refuses what it cannot run
+    except InputError:
+        if asked == "auto":
+            return model, "fp32"
+        raise
     return (FlipEnsemble(q) if isinstance(model, FlipEnsemble) else q), "int8"
 
 
@@ -241,7 +246,11 @@ def check_config(cfg: E2VRunConfig) -> None:
         raise InputError(f"--merge-factor must be >= 1, got {cfg.merge_factor}")
     if cfg.ensemble_windows is not None and cfg.ensemble_windows < 0:
         raise InputError(f"--ensemble-windows must be >= 0 (or None: every fine window), got {cfg.ensemble_windows}")
-    resolve_precision(cfg.precision)
+    if resolve_precision(cfg.precision) == "int8" and cfg.method != "hpf":
+        from asyncevgs.e2v.int8 import int8_available
+
+        if not int8_available():  # before any work
+            raise InputError("--precision int8 needs an x86 CPU with AVX2 and a torch with oneDNN; use fp32")
     cfg.clean_fusion.check()
     cfg.balance.check()
 
@@ -380,6 +389,9 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         raise InputError("--out must not be inside the input scene folder (derived files go elsewhere)", out)
     ev_path, size, default_frames, contrast = _resolve_input(inp, cfg)
     torch.set_num_threads(max(1, cfg.threads))
+    import numba  # the int8 quantiser's threads (numba's default: every core)
+
+    numba.set_num_threads(max(1, min(cfg.threads, numba.config.NUMBA_NUM_THREADS)))
     t_start = time.perf_counter()
     reader = open_events(ev_path, size.width, size.height)
     with reader:

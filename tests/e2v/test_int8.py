@@ -78,6 +78,10 @@ def test_qconv_is_the_float_convolution_of_its_quantised_operands(relu: bool) ->
         assert (y >= 0).all()
 
 
+@pytest.mark.skipif(
+    not {"avx512_vnni", "avx_vnni"} & __import__("asyncevgs.sysinfo").sysinfo.cpu_flags(),
+    reason="the CPU has no VNNI: both runs would use the same saturating kernel",
+)
 def test_weights_fit_avx2_without_vnni() -> None:
     """CPUs without VNNI (AVX2) sum u8 x s8 pairs into int16 with saturation: with weights in [-63, 63] the
     convolution gives the same numbers with oneDNN capped at AVX2 as on this CPU (with 127 it did not)."""
@@ -90,17 +94,26 @@ def test_weights_fit_avx2_without_vnni() -> None:
         "x = (torch.rand(1, 32, 24, 24) * 2 - 1).contiguous(memory_format=torch.channels_last)\n"
         "with torch.no_grad():\n"
         "    y = q8.QConv(c, inv)(q8.quant_cat(x, None, inv))\n"
-        "sys.stdout.write(y.numpy().tobytes().hex())\n"
+        "sys.stdout.write('\\n' + y.numpy().tobytes().hex() + '\\n')\n"
     )
     outs = {}
     for isa in ("", "AVX2"):
-        env = {k: v for k, v in os.environ.items() if k != "ONEDNN_MAX_CPU_ISA"}
+        env = {k: v for k, v in os.environ.items() if k not in ("ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA")}
+        env["ONEDNN_VERBOSE"] = "1"  # oneDNN names the kernel it ran: the cap must have taken effect
         if isa:
             env["ONEDNN_MAX_CPU_ISA"] = isa
-        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
-        outs[isa] = np.frombuffer(bytes.fromhex(r.stdout), np.float32)
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+        assert r.returncode == 0, r.stderr[-2000:]
+        lines = r.stdout.splitlines()
+        kernels = [ln for ln in lines if ln.startswith("onednn_verbose") and ",convolution," in ln and ",exec," in ln]
+        assert kernels and all(("avx2" in k) == (isa == "AVX2") for k in kernels), kernels
+        outs[isa] = np.frombuffer(bytes.fromhex(_last_hex(lines)), np.float32)
     assert outs[""].size == 16 * 24 * 24
     np.testing.assert_allclose(outs["AVX2"], outs[""], rtol=0, atol=1e-5)
+
+
+def _last_hex(lines: list[str]) -> str:
+    return [ln for ln in lines if ln and not ln.startswith("onednn_verbose")][-1]
 
 
 def _voxels(n: int, seed: int) -> list[torch.Tensor]:
@@ -138,15 +151,17 @@ def test_int8_firenet_calibrates_in_float32_then_follows_it() -> None:
             else:
                 errs.append(float((pf - pq).abs().max()))
                 assert all(float(s.abs().max()) <= 1.0 for s in sq)  # the states the scales assume
-    assert q.stats["calls"] == 12 and 0.0 < q.stats["peak"]
+    assert q.stats["calls"] == 12 and q.stats["built"] and q.stats["peak"] > 0.0
     assert 0.0 < max(errs) < 0.03  # int8 did run, and follows the float32 images
 
 
 def test_int8_refuses_what_it_cannot_run() -> None:
     with pytest.raises(InputError, match="FireNet"):
         q8.Int8FireNet(E2VIDRecurrent(E2VIDConfig()))
-    q = q8.Int8FireNet(_firenet(), calib_steps=0)
-    with pytest.raises(InputError, match="inference"):
+    with pytest.raises(InputError, match="calib_steps"):
+        q8.Int8FireNet(_firenet(), calib_steps=0)
+    q = q8.Int8FireNet(_firenet(), calib_steps=1)
+    with pytest.raises(RuntimeError, match="inference"):
         q(_voxels(1, 1)[0], None)  # autograd on
 
 

@@ -263,10 +263,10 @@ def test_average_checkpoints_cli(tmp_path) -> None:
     ids=["firenet", "e2vid-convgru-bn", "e2vid-convlstm"],
 )
 def test_inplace_inference_path_matches_autograd_path(make) -> None:
-    make, gain = make
     """Without autograd the layers run their elementwise steps in place (ConvGRU: reset inside the
     stacked input, tanh as 2 sigmoid(2x) - 1, one lerp): the same images and states over a sequence
     as the autograd path, and neither the input nor the state passed in is changed."""
+    make, gain = make
     torch.manual_seed(0)
     model = make().eval()
     for p in model.parameters():
