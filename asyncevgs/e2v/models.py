@@ -194,7 +194,7 @@ class ConvGRU(nn.Module):
     def _forward_inplace(self, x: torch.Tensor, prev: torch.Tensor, stacked: torch.Tensor) -> torch.Tensor:
         """The forward without autograd: the same values (to float rounding) with the elementwise steps
         in place, the reset applied inside ``stacked`` (no second cat), tanh as 2 sigmoid(2x) - 1 in
-        float32 and the blend as one lerp. 1.2x the speed of a FireNet step at 320x180 on 2 cores: each
+        float32 and the blend as one lerp. 1.3x the speed of a FireNet step at 320x180 on 2 cores: each
         new 15 MB tensor costs its page faults, and torch's float32 tanh is 5x slower than sigmoid."""
         update = self.update_gate(stacked).sigmoid_()
         reset = self.reset_gate(stacked).sigmoid_()

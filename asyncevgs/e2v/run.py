@@ -128,9 +128,9 @@ class E2VRunConfig:
 
 
 def resolve_precision(p: Precision) -> Literal["fp32", "bf16", "int8"]:
-    """``auto`` -> bf16 where the CPU has native bf16, else int8 where torch has oneDNN's int8
-    convolution (x86 builds), else fp32; the others as they are. (A run falls back from auto's int8 to
-    fp32 for a network that int8 does not cover: ``_with_precision``.)"""
+    """``auto`` -> bf16 where the CPU has native bf16, else int8 where it runs (``int8.int8_available``:
+    x86 with AVX2, torch with oneDNN), else fp32; the others as they are. (A run falls back from auto's
+    int8 to fp32 for a network that int8 does not cover: ``_with_precision``.)"""
     if p not in ("auto", "fp32", "bf16", "int8"):
         raise InputError(f"unknown --precision {p!r} (auto | fp32 | bf16 | int8)")
     if p == "auto":
@@ -179,17 +179,15 @@ def _model_for(cfg: E2VRunConfig, which: Literal["general", "clean"]) -> torch.n
 
 def _with_precision(model: torch.nn.Module, precision: str, asked: str) -> tuple[torch.nn.Module, str]:
     """The model as it runs at ``precision`` (int8: ``int8.Int8FireNet``, inside the mirror ensemble), and
-    the precision it runs at: ``auto``'s int8 falls back to fp32 for a network int8 does not cover (E2VID)."""
+    the precision it runs at: ``auto``'s int8 falls back to fp32 for a network int8 refuses (E2VID); asked
+    for by name, the refusal stands."""
     if precision != "int8":
         return model, precision
     from asyncevgs.e2v.int8 import Int8FireNet
-    from asyncevgs.e2v.models import FireNet
 
     inner = model.model if isinstance(model, FlipEnsemble) else model
-    if asked == "auto" and not isinstance(inner, FireNet):
-        return model, "fp32"
     try:
-        q = Int8FireNet(inner)  # refuses what it cannot run
+        q = Int8FireNet(inner)  # refuses what it cannot run (E2VID, an even kernel)
     except InputError:
         if asked == "auto":
             return model, "fp32"
