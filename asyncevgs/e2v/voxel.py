@@ -8,14 +8,16 @@ normalised to zero mean, unit std over its non-zero voxels only (zeros stay zero
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Literal
 
+import numba
 import numpy as np
 import torch
 
-from asyncevgs.e2v.balance import PolarityGains, signed_weights
+from asyncevgs.e2v.balance import PolarityGains
 from asyncevgs.errors import InputError
 from asyncevgs.events.base import Events, rechunk_by_count, rechunk_by_time
 
@@ -34,29 +36,74 @@ def events_to_voxel(
     """
     if num_bins < 1:
         raise InputError(f"num_bins must be >= 1, got {num_bins}")
-    grid = np.zeros(num_bins * height * width, np.float64)
-    n = len(events)
-    if n:
-        x = events.x.astype(np.int64)
-        y = events.y.astype(np.int64)
-        if int(x.max()) >= width or int(y.max()) >= height:
-            raise InputError(f"events fall outside the {width}x{height} sensor (max x {int(x.max())}, max y {int(y.max())})")
-        t = events.t.astype(np.float64)
-        span = t[-1] - t[0]
-        # E2VID divides by (tN - t0) and uses 1 when it is 0 (all events at one instant -> bin 0)
-        ts = (num_bins - 1) * (t - t[0]) / (span if span > 0 else 1.0)
-        pix = y * width + x
-        p = signed_weights(events.p, pix, gains)
-        ti = np.floor(ts).astype(np.int64)
+    size = num_bins * height * width
+    if len(events) == 0:
+        return np.zeros((num_bins, height, width), np.float32)
+    if int(events.x.max()) >= width or int(events.y.max()) >= height:
+        raise InputError(
+            f"events fall outside the {width}x{height} sensor (max x {int(events.x.max())}, max y {int(events.y.max())})"
+        )
+    on, off = (gains.on, gains.off) if gains is not None else (_NO_GAINS, _NO_GAINS)
+    left, right = np.zeros(size, np.float64), np.zeros(size, np.float64)
+    _voxel_kernel(events.x, events.y, events.t, events.p, on, off, num_bins, width, height, left, right)
+    grid = left + right  # the two bilinear halves summed apart, as E2VID's two index_add_ calls
+    if not normalize:
+        return grid.reshape(num_bins, height, width).astype(np.float32)
+    out = np.empty(size, np.float32)
+    _normalize_kernel(grid, out)
+    return out.reshape(num_bins, height, width)
+
+
+_NO_GAINS = np.zeros(0, np.float64)
+
+
+@numba.njit(cache=True, nogil=True)
+def _voxel_kernel(x, y, t, p, on, off, num_bins, width, height, left, right):  # pragma: no cover - compiled
+    """Each event's bilinear split between bins floor(t') and floor(t') + 1 (module docstring), added in
+    stream order to ``left`` / ``right`` [num_bins H W] float64; weights +-1, or ``on`` / ``-off`` of the
+    pixel where gains are given (``on`` non-empty)."""
+    n = t.shape[0]
+    t0 = float(t[0])
+    span = float(t[n - 1]) - t0
+    if span <= 0.0:  # E2VID divides by (tN - t0) and uses 1 when it is 0 (all events at one instant -> bin 0)
+        span = 1.0
+    hw = height * width
+    gained = on.shape[0] > 0
+    for k in range(n):
+        ts = (num_bins - 1) * (float(t[k]) - t0) / span
+        ti = int(math.floor(ts))
         dt = ts - ti
-        left = ti < num_bins
-        grid += np.bincount(ti[left] * height * width + pix[left], weights=(p * (1.0 - dt))[left], minlength=grid.size)
-        right = (ti + 1) < num_bins
-        grid += np.bincount((ti[right] + 1) * height * width + pix[right], weights=(p * dt)[right], minlength=grid.size)
-    grid = grid.reshape(num_bins, height, width)
-    if normalize:
-        grid = normalize_voxel(grid)
-    return grid.astype(np.float32)
+        pix = int(y[k]) * width + int(x[k])
+        if gained:
+            w = on[pix] if p[k] > 0 else -off[pix]
+        else:
+            w = float(p[k])
+        if ti < num_bins:
+            left[ti * hw + pix] += w * (1.0 - dt)
+        if ti + 1 < num_bins:
+            right[(ti + 1) * hw + pix] += w * dt
+
+
+@numba.njit(cache=True, nogil=True)
+def _normalize_kernel(grid, out):  # pragma: no cover - compiled
+    """:func:`normalize_voxel` of a flat float64 grid into float32 ``out``."""
+    k = 0
+    total = 0.0
+    sq = 0.0
+    for v in grid:
+        if v != 0.0:
+            k += 1
+            total += v
+            sq += v * v
+    if k == 0:
+        out[:] = 0.0
+        return
+    mean = total / k
+    std = math.sqrt(max(sq / k - mean * mean, 0.0))
+    if std <= 0.0:  # every non-zero voxel equal: centre them only
+        std = 1.0
+    for i in range(grid.shape[0]):
+        out[i] = (grid[i] - mean) / std if grid[i] != 0.0 else 0.0
 
 
 def normalize_voxel(grid: np.ndarray) -> np.ndarray:

@@ -231,6 +231,13 @@ class EventReader(abc.ABC):
         """Release file handles (formats that keep one open override this)."""
 
 
+def _joined(buf: list[Events]) -> Events:
+    """The window cutters' buffer as one batch: a single part as it is (its windows are then views of
+    it). Copying the rest of a 1 M-event chunk for every window moved ~26 GB, 2.4 s, over the large
+    E2V bench scene."""
+    return buf[0] if len(buf) == 1 else Events.concatenate(buf)
+
+
 def rechunk_by_count(src: Iterator[Events], n: int) -> Iterator[Events]:
     """Sorted batches of any size -> batches of exactly ``n`` events (the last one shorter)."""
     buf: list[Events] = []
@@ -241,7 +248,7 @@ def rechunk_by_count(src: Iterator[Events], n: int) -> Iterator[Events]:
         buf.append(ev)
         have += len(ev)
         while have >= n:
-            cat = Events.concatenate(buf)
+            cat = _joined(buf)
             yield cat[:n]
             rest = cat[n:]
             buf, have = ([rest] if len(rest) else []), len(rest)
@@ -262,7 +269,7 @@ def rechunk_by_time(src: Iterator[Events], dt_us: int, t0: int | None = None, t1
             start = int(ev.t[0])
         buf.append(ev)
         while int(ev.t[-1]) >= start + dt_us:
-            cat = Events.concatenate(buf)
+            cat = _joined(buf)
             k = int(np.searchsorted(cat.t, start + dt_us))
             yield cat[:k]
             buf = [cat[k:]]

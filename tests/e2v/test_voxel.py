@@ -48,6 +48,29 @@ def test_voxel_matches_loop(B: int) -> None:
     assert abs(got.sum() - ev.p.sum()) < 1e-3
 
 
+def test_voxel_kernel_matches_the_loop_normalised_and_with_gains() -> None:
+    """The compiled grid and normalisation against the literal loop and ``normalize_voxel`` (numpy)."""
+    from asyncevgs.e2v.balance import PolarityGains
+
+    rng = np.random.default_rng(7)
+    ev = _random_events(rng, 2000, 12, 10)
+    ref = normalize_voxel(_voxel_loop(ev, 5, 12, 10))
+    np.testing.assert_allclose(events_to_voxel(ev, 5, 12, 10), ref, atol=1e-5)
+    on, off = rng.uniform(0.5, 1.5, 120), rng.uniform(0.5, 1.5, 120)
+    weighted = Events(ev.x, ev.y, ev.t, ev.p)
+    got = events_to_voxel(weighted, 5, 12, 10, normalize=False, gains=PolarityGains(on, off))
+    g = np.zeros((5, 10, 12))  # the loop with +on / -off per pixel
+    t0, t1 = float(ev.t[0]), float(ev.t[-1])
+    for x, y, t, p in zip(ev.x, ev.y, ev.t, ev.p):
+        ts = 4 * (t - t0) / (t1 - t0)
+        ti, w = int(np.floor(ts)), (on if p > 0 else -off)[y * 12 + x]
+        if ti < 5:
+            g[ti, y, x] += w * (1 - (ts - ti))
+        if ti + 1 < 5:
+            g[ti + 1, y, x] += w * (ts - ti)
+    np.testing.assert_allclose(got, g, atol=1e-5)
+
+
 def test_voxel_normalisation_over_nonzero_only() -> None:
     rng = np.random.default_rng(0)
     ev = _random_events(rng, 200, 16, 16)
@@ -77,6 +100,19 @@ def test_count_windows_partition_the_stream() -> None:
     for (w, t0, t1), (_, n0, _) in zip(wins, wins[1:]):
         assert t1 == n0  # consecutive, no gaps
         assert t0 <= w.t[0] and w.t[-1] < t1
+
+
+def test_windows_inside_one_chunk_are_views_of_it() -> None:
+    """The cutters slice a chunk for its windows instead of copying its rest for each (quadratic in the
+    chunk: 2.4 s over the large E2V bench scene); windows across chunks are joined copies."""
+    rng = np.random.default_rng(2)
+    ev = _random_events(rng, 1000, 10, 10)
+    chunks = [Events(*(f[part].copy() for f in (ev.x, ev.y, ev.t, ev.p))) for part in (slice(0, 600), slice(600, None))]
+    for spec in (WindowSpec("count", events_per_window=150), WindowSpec("duration", window_us=15_000)):
+        wins = [w for w, _, _ in iter_windows(iter(chunks), spec, 10, 10)]
+        assert np.array_equal(Events.concatenate(wins).t, ev.t)
+        first = [w for w in wins if len(w) and w.t[-1] < chunks[0].t[-1]]
+        assert len(first) >= 3 and all(np.shares_memory(w.t, chunks[0].t) for w in first)
 
 
 def test_duration_windows() -> None:
