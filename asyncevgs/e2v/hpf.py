@@ -15,20 +15,26 @@ import math
 import numba
 import numpy as np
 
-from asyncevgs.e2v.balance import PolarityGains, signed_weights
+from asyncevgs.e2v.balance import PolarityGains
 from asyncevgs.errors import InputError
 from asyncevgs.events.base import Events
 
 
 @numba.njit(cache=True, nogil=True)
-def _hpf_kernel(L: np.ndarray, t_last: np.ndarray, idx: np.ndarray, t: np.ndarray, p: np.ndarray, alpha: float, c: float) -> None:
-    """Apply events in order; L [P] float64 log estimate at t_last [P] (us), both updated in place."""
-    for k in range(idx.shape[0]):
-        i = idx[k]
-        tk = t[k]
+def _hpf_kernel(L, t_last, x, y, t, p, on, off, width, alpha, c):  # pragma: no cover - compiled
+    """Apply events (x, y, t, p as stored) in order; L [P] float64 log estimate at t_last [P] (us), both
+    updated in place. Each event adds ``c p``, or ``c on`` / ``-c off`` of its pixel where gains are given
+    (``on`` non-empty). Pixel index, time and weight are computed here, not as arrays per filter."""
+    gained = on.shape[0] > 0
+    for k in range(t.shape[0]):
+        i = int(y[k]) * width + int(x[k])
+        tk = float(t[k])
         if alpha > 0.0:
             L[i] *= math.exp(-alpha * (tk - t_last[i]) * 1e-6)
-        L[i] += c * p[k]
+        if gained:
+            L[i] += c * (on[i] if p[k] > 0 else -off[i])
+        else:
+            L[i] += c * float(p[k])
         t_last[i] = tk
 
 
@@ -42,6 +48,9 @@ def hpf_reference(events: Events, width: int, height: int, alpha: float, c: floa
         tl[i] = t
     L = L * np.exp(-alpha * (t_out - tl) * 1e-6)
     return L.reshape(height, width)
+
+
+_NO_GAINS = np.zeros(0, np.float64)
 
 
 class HighPassFilter:
@@ -80,9 +89,8 @@ class HighPassFilter:
             return
         if int(events.x.max()) >= self.width or int(events.y.max()) >= self.height:
             raise InputError(f"events fall outside the {self.width}x{self.height} sensor")
-        idx = events.y.astype(np.int64) * self.width + events.x.astype(np.int64)
-        p = signed_weights(events.p, idx, self.gains)
-        _hpf_kernel(self.L, self.t_last, idx, events.t.astype(np.float64), p, self.alpha, self.contrast)
+        on, off = (self.gains.on, self.gains.off) if self.gains is not None else (_NO_GAINS, _NO_GAINS)
+        _hpf_kernel(self.L, self.t_last, events.x, events.y, events.t, events.p, on, off, self.width, self.alpha, self.contrast)
 
     def log_estimate(self, t_us: int) -> np.ndarray:
         """Relative log intensity at ``t_us`` (after the last event fed), float32 [H, W]."""
