@@ -33,6 +33,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal, NamedTuple
 
+import numba
 import numpy as np
 
 from asyncevgs.errors import InputError
@@ -98,6 +99,20 @@ def signed_weights(p: np.ndarray, idx: np.ndarray, gains: PolarityGains | None) 
     if gains is None:
         return p.astype(np.float64)
     return np.where(p > 0, gains.on[idx], -gains.off[idx])
+
+
+@numba.njit(inline="always", cache=True)
+def signed_weight(p, pix, on, off):  # pragma: no cover - compiled
+    """:func:`signed_weights` of one event, for compiled kernels: polarity ``p`` at flat pixel ``pix``;
+    ``on`` / ``off`` the gains' arrays, or None for ``p`` itself (numba compiles the cases apart)."""
+    if on is None:
+        return float(p)
+    return on[pix] if p > 0 else -off[pix]
+
+
+def gain_arrays(gains: PolarityGains | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The ``on`` / ``off`` arguments of :func:`signed_weight` (None, None without gains)."""
+    return (None, None) if gains is None else (gains.on, gains.off)
 
 
 def summary(gains: PolarityGains | None, cfg: BalanceConfig) -> dict | None:

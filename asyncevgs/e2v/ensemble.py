@@ -82,3 +82,8 @@ class FlipEnsemble(torch.nn.Module):
         if _state_batch(state) == 4 * b:
             state = _map_state(state, lambda s: s[:b])
         return self.model(x, state)
+
+
+def unwrap(model: torch.nn.Module) -> torch.nn.Module:
+    """The network a :class:`FlipEnsemble` wraps; any other model as it is."""
+    return model.model if isinstance(model, FlipEnsemble) else model

@@ -15,7 +15,7 @@ import math
 import numba
 import numpy as np
 
-from asyncevgs.e2v.balance import PolarityGains
+from asyncevgs.e2v.balance import PolarityGains, gain_arrays, signed_weight
 from asyncevgs.errors import InputError
 from asyncevgs.events.base import Events
 
@@ -24,17 +24,13 @@ from asyncevgs.events.base import Events
 def _hpf_kernel(L, t_last, x, y, t, p, on, off, width, alpha, c):  # pragma: no cover - compiled
     """Apply events (x, y, t, p as stored) in order; L [P] float64 log estimate at t_last [P] (us), both
     updated in place. Each event adds ``c p``, or ``c on`` / ``-c off`` of its pixel where gains are given
-    (``on`` non-empty). Pixel index, time and weight are computed here, not as arrays per filter."""
-    gained = on.shape[0] > 0
+    (``balance.signed_weight``). Pixel index, time and weight are computed here, not as arrays per filter."""
     for k in range(t.shape[0]):
         i = int(y[k]) * width + int(x[k])
         tk = float(t[k])
         if alpha > 0.0:
             L[i] *= math.exp(-alpha * (tk - t_last[i]) * 1e-6)
-        if gained:
-            L[i] += c * (on[i] if p[k] > 0 else -off[i])
-        else:
-            L[i] += c * float(p[k])
+        L[i] += c * signed_weight(p[k], i, on, off)
         t_last[i] = tk
 
 
@@ -48,9 +44,6 @@ def hpf_reference(events: Events, width: int, height: int, alpha: float, c: floa
         tl[i] = t
     L = L * np.exp(-alpha * (t_out - tl) * 1e-6)
     return L.reshape(height, width)
-
-
-_NO_GAINS = np.zeros(0, np.float64)
 
 
 class HighPassFilter:
@@ -89,7 +82,7 @@ class HighPassFilter:
             return
         if int(events.x.max()) >= self.width or int(events.y.max()) >= self.height:
             raise InputError(f"events fall outside the {self.width}x{self.height} sensor")
-        on, off = (self.gains.on, self.gains.off) if self.gains is not None else (_NO_GAINS, _NO_GAINS)
+        on, off = gain_arrays(self.gains)
         _hpf_kernel(self.L, self.t_last, events.x, events.y, events.t, events.p, on, off, self.width, self.alpha, self.contrast)
 
     def log_estimate(self, t_us: int) -> np.ndarray:

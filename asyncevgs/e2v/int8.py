@@ -39,30 +39,25 @@ ZP = 128  # the zero point of every quantised input (u8): q = round(x / s) + 128
 _JIT = dict(cache=True, error_model="numpy", fastmath=True)
 
 
+@nb.njit(inline="always", **_JIT)
+def _q(v):  # pragma: no cover - compiled
+    """One scaled value v = x / s as its u8 code: clamp(round(v) + 128, 0, 255), rounding half up."""
+    return np.uint8(min(max(v + (ZP + 0.5), 0.0), 255.0))
+
+
 @nb.njit(parallel=True, **_JIT)
-def _quant_cat(a, b, inv, out):  # pragma: no cover - compiled
-    """out[p, :C1] = q(a[p]), out[p, C1:] = q(b[p]), q(v) = clamp(round(v inv[c]) + 128, 0, 255) (round half
-    up). a [P, C1], b [P, C2] (C2 may be 0) float32, inv [C1 + C2] float32, out [P, C1 + C2] uint8. Branch-
-    and reduction-free inner loops, so that they vectorise (a saturation count here was 4x slower)."""
+def _quant_cat(a, b, r, inv, out):  # pragma: no cover - compiled
+    """out[p, :C1] = q(a[p]), out[p, C1:] = q(b[p] * r[p]) (r None: q(b[p]); numba compiles the two cases
+    apart), q(x) = :func:`_q` of x inv[c]. a [P, C1], b / r [P, C2] (C2 may be 0) float32, inv [C1 + C2]
+    float32, out [P, C1 + C2] uint8. Branch- and reduction-free inner loops, so that they vectorise (a
+    saturation count here was 4x slower)."""
     P, C1 = a.shape
     C2 = b.shape[1]
     for p in nb.prange(P):
         for c in range(C1):
-            out[p, c] = np.uint8(min(max(a[p, c] * inv[c] + (ZP + 0.5), 0.0), 255.0))
+            out[p, c] = _q(a[p, c] * inv[c])
         for c in range(C2):
-            out[p, C1 + c] = np.uint8(min(max(b[p, c] * inv[C1 + c] + (ZP + 0.5), 0.0), 255.0))
-
-
-@nb.njit(parallel=True, **_JIT)
-def _quant_cat_mul(a, b, r, inv, out):  # pragma: no cover - compiled
-    """:func:`_quant_cat` of ``a`` and ``b * r`` (r [P, C2] float32): the GRU's ``cat([x, prev * reset])``."""
-    P, C1 = a.shape
-    C2 = b.shape[1]
-    for p in nb.prange(P):
-        for c in range(C1):
-            out[p, c] = np.uint8(min(max(a[p, c] * inv[c] + (ZP + 0.5), 0.0), 255.0))
-        for c in range(C2):
-            out[p, C1 + c] = np.uint8(min(max(b[p, c] * r[p, c] * inv[C1 + c] + (ZP + 0.5), 0.0), 255.0))
+            out[p, C1 + c] = _q(b[p, c] * (np.float32(1.0) if r is None else r[p, c]) * inv[C1 + c])
 
 
 def _rows(t: torch.Tensor) -> np.ndarray:
@@ -79,10 +74,7 @@ def quant_cat(a: torch.Tensor, b: torch.Tensor | None, inv: np.ndarray, r: torch
     C2 = 0 if b is None else b.shape[1]
     out = torch.empty(B, C1 + C2, H, W, dtype=torch.uint8, memory_format=torch.channels_last)
     bb = _rows(b) if b is not None else np.zeros((B * H * W, 0), np.float32)
-    if r is None:
-        _quant_cat(_rows(a), bb, inv, _rows(out))
-    else:
-        _quant_cat_mul(_rows(a), bb, _rows(r), inv, _rows(out))
+    _quant_cat(_rows(a), bb, None if r is None else _rows(r), inv, _rows(out))
     return out
 
 
@@ -168,8 +160,10 @@ class Int8FireNet(nn.Module):
         self.stats: dict[str, Any] = {"calib_steps": self.calib_steps, "margin": self.margin, "calls": 0, "built": False,
                                       "peak": None}  # fmt: skip
         c = model.cfg.base_num_channels
-        self._amax = {k: torch.zeros(c) for k in ("G1", "R1", "G2", "R2")}  # per-channel max of the ReLU inputs
+        # per-channel max of the ReLU features each int8 layer takes: G1 / G2's input x, R1 / R2's conv2 input
+        self._amax = {k: torch.zeros(c) for k in ("G1", "R1", "G2", "R2")}
         self._q: dict[str, Any] | None = None
+        self._hooks: list = []  # the calibration's forward pre-hooks on the network's layers (removed once built)
 
     @property
     def num_bins(self) -> int:
@@ -180,6 +174,8 @@ class Int8FireNet(nn.Module):
 
     def _build(self) -> None:
         m, c = self.model, self.cfg.base_num_channels
+        for h in self._hooks:
+            h.remove()
         state = np.full(c, 127.0, np.float32)  # GRU states: |h| <= 1
 
         # a channel silent during calibration gets a twentieth of its layer's range, not a vanishing one
@@ -190,12 +186,11 @@ class Int8FireNet(nn.Module):
             return (127.0 / self._top[key].numpy()).astype(np.float32)
 
         q: dict[str, Any] = {}
-        for g, key in (("G1", "G1"), ("G2", "G2")):
-            inv = np.concatenate([feat(key), state])
-            gru = getattr(m, g)
+        for g in ("G1", "G2"):
+            inv, gru = np.concatenate([feat(g), state]), getattr(m, g)
             q[g] = (inv, QConv(gru.update_gate, inv), QConv(gru.reset_gate, inv), QConv(gru.out_gate, inv))
-        for r, key in (("R1", "R1"), ("R2", "R2")):
-            blk, inv2 = getattr(m, r), feat(key)
+        for r in ("R1", "R2"):
+            blk, inv2 = getattr(m, r), feat(r)
             q[r] = (state, QConv(blk.conv1, state, relu=True), inv2, QConv(blk.conv2, inv2))
         self._q = q
 
@@ -227,7 +222,10 @@ class Int8FireNet(nn.Module):
         m = self.model
         self.stats["calls"] += 1
         if self._q is None and self.stats["calls"] <= self.calib_steps:
-            return self._calibrating(voxel, states)
+            if not self._hooks:  # FireNet's own float32 forward, recording each ReLU feature channel's largest value
+                inputs = (("G1", m.G1), ("R1", m.R1.conv2), ("G2", m.G2), ("R2", m.R2.conv2))
+                self._hooks = [mod.register_forward_pre_hook(lambda _, args, k=k: self._observe(k, args[0])) for k, mod in inputs]
+            return m(voxel, states)
         if self._q is None:
             self._build()
         s1, s2 = states if states is not None else (None, None)
@@ -237,19 +235,4 @@ class Int8FireNet(nn.Module):
         x = self._res("R1", s1)
         s2 = self._gru("G2", x, s2)
         x = self._res("R2", s2)
-        return m.readout(x, voxel), [s1, s2]
-
-    def _calibrating(self, voxel: torch.Tensor, states: list | None) -> tuple[torch.Tensor, list]:
-        """FireNet's float32 forward, recording the largest value of each ReLU feature channel."""
-        m = self.model
-        s1, s2 = states if states is not None else (None, None)
-        x = m.head(voxel[:, : m._trunk_in])
-        self._observe("G1", x)
-        s1 = m.G1(x, s1)
-        self._observe("R1", torch.relu(m.R1.conv1(s1)))
-        x = m.R1(s1)
-        self._observe("G2", x)
-        s2 = m.G2(x, s2)
-        self._observe("R2", torch.relu(m.R2.conv1(s2)))
-        x = m.R2(s2)
         return m.readout(x, voxel), [s1, s2]

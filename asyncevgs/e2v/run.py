@@ -40,7 +40,7 @@ import torch
 from asyncevgs.e2v.balance import BalanceConfig, polarity_gains
 from asyncevgs.e2v.balance import summary as balance_summary
 from asyncevgs.e2v.checkpoint import load_checkpoint, load_shipped, shipped_path
-from asyncevgs.e2v.ensemble import FlipEnsemble
+from asyncevgs.e2v.ensemble import FlipEnsemble, unwrap
 from asyncevgs.e2v.fusion import FusionConfig
 from asyncevgs.e2v.gate import GateConfig, GateResult, gate_stream
 from asyncevgs.e2v.hpf import HighPassFilter
@@ -122,8 +122,9 @@ class E2VRunConfig:
         resolved for this CPU, and only where it is not fp32 (fp32 frames keep the keys they had before
         the option existed)."""
         d = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("threads", "progress", "precision")}
-        if resolve_precision(self.precision) != "fp32":
-            d["precision"] = resolve_precision(self.precision)
+        precision = resolve_precision(self.precision)
+        if precision != "fp32":
+            d["precision"] = precision
         return json.dumps(d, sort_keys=True, default=str)
 
 
@@ -185,9 +186,8 @@ def _with_precision(model: torch.nn.Module, precision: str, asked: str) -> tuple
         return model, precision
     from asyncevgs.e2v.int8 import Int8FireNet
 
-    inner = model.model if isinstance(model, FlipEnsemble) else model
     try:
-        q = Int8FireNet(inner)  # refuses what it cannot run (E2VID, an even kernel)
+        q = Int8FireNet(unwrap(model))  # refuses what it cannot run (E2VID, an even kernel)
     except InputError:
         if asked == "auto":
             return model, "fp32"
@@ -355,8 +355,7 @@ def stream_e2v(chunks: Chunks, width: int, height: int, cfg: E2VRunConfig | None
         "precision": precision,
     }
     if precision == "int8":  # the calibration and the features' peak over their range, kept up to date by the network
-        net = model.model if isinstance(model, FlipEnsemble) else model
-        meta["int8"] = net.stats  # type: ignore[union-attr]
+        meta["int8"] = unwrap(model).stats  # type: ignore[union-attr]
     return E2VStream(
         reconstruct_stream(steps, recon, on_window), n_windows, which if cfg.method == "learned" else None, gate, meta
     )

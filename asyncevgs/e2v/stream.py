@@ -169,7 +169,7 @@ def _take(chunks: Iterable[Events]) -> Callable[[int], Events]:
             if len(ev):
                 buf.append(ev)
                 have += len(ev)
-        cat = buf[0] if len(buf) == 1 else Events.concatenate(buf)
+        cat = Events.joined(buf)
         out, rest = cat[:n], cat[n:]
         buf, have = ([rest] if len(rest) else []), len(rest)
         return out
@@ -225,7 +225,7 @@ def sparse_steps(steps: Iterable[Step], fine_windows: int | None, far: FarMode =
             if far == "filters":
                 yield part[0]._replace(kind="filters")
             else:
-                ev = part[0].events if len(part) == 1 else Events.concatenate([p.events for p in part])
+                ev = Events.joined([p.events for p in part])
                 yield Step(ev, part[-1].t_in, None, "coarse", len(part))
 
     for st in steps:

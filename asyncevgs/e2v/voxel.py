@@ -17,7 +17,7 @@ import numba
 import numpy as np
 import torch
 
-from asyncevgs.e2v.balance import PolarityGains
+from asyncevgs.e2v.balance import PolarityGains, gain_arrays, signed_weight
 from asyncevgs.errors import InputError
 from asyncevgs.events.base import Events, rechunk_by_count, rechunk_by_time
 
@@ -43,7 +43,7 @@ def events_to_voxel(
         raise InputError(
             f"events fall outside the {width}x{height} sensor (max x {int(events.x.max())}, max y {int(events.y.max())})"
         )
-    on, off = (gains.on, gains.off) if gains is not None else (_NO_GAINS, _NO_GAINS)
+    on, off = gain_arrays(gains)
     left, right = np.zeros(size, np.float64), np.zeros(size, np.float64)
     _voxel_kernel(events.x, events.y, events.t, events.p, on, off, num_bins, width, height, left, right)
     grid = left + right  # the two bilinear halves summed apart, as E2VID's two index_add_ calls
@@ -54,30 +54,23 @@ def events_to_voxel(
     return out.reshape(num_bins, height, width)
 
 
-_NO_GAINS = np.zeros(0, np.float64)
-
-
 @numba.njit(cache=True, nogil=True)
 def _voxel_kernel(x, y, t, p, on, off, num_bins, width, height, left, right):  # pragma: no cover - compiled
     """Each event's bilinear split between bins floor(t') and floor(t') + 1 (module docstring), added in
     stream order to ``left`` / ``right`` [num_bins H W] float64; weights +-1, or ``on`` / ``-off`` of the
-    pixel where gains are given (``on`` non-empty)."""
+    pixel where gains are given (``balance.signed_weight``; ``on`` None without)."""
     n = t.shape[0]
     t0 = float(t[0])
     span = float(t[n - 1]) - t0
     if span <= 0.0:  # E2VID divides by (tN - t0) and uses 1 when it is 0 (all events at one instant -> bin 0)
         span = 1.0
     hw = height * width
-    gained = on.shape[0] > 0
     for k in range(n):
         ts = (num_bins - 1) * (float(t[k]) - t0) / span
         ti = int(math.floor(ts))
         dt = ts - ti
         pix = int(y[k]) * width + int(x[k])
-        if gained:
-            w = on[pix] if p[k] > 0 else -off[pix]
-        else:
-            w = float(p[k])
+        w = signed_weight(p[k], pix, on, off)
         if ti < num_bins:
             left[ti * hw + pix] += w * (1.0 - dt)
         if ti + 1 < num_bins:

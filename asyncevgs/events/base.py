@@ -60,6 +60,13 @@ class Events:
             np.concatenate([e.p for e in parts]),
         )
 
+    @staticmethod
+    def joined(parts: list[Events]) -> Events:
+        """:meth:`concatenate`, but a single part is returned as it is, so that slices of the result stay
+        views of it (the window cutters: copying the rest of a 1 M-event chunk for every window moved
+        ~26 GB, 2.4 s, over the large E2V bench scene). For readers only: nothing is copied."""
+        return parts[0] if len(parts) == 1 else Events.concatenate(parts)
+
     def window(self, t0: int, t1: int) -> Events:
         """Events with ``t0 <= t < t1`` (needs sorted ``t``)."""
         i0, i1 = np.searchsorted(self.t, [t0, t1], side="left")
@@ -231,13 +238,6 @@ class EventReader(abc.ABC):
         """Release file handles (formats that keep one open override this)."""
 
 
-def _joined(buf: list[Events]) -> Events:
-    """The window cutters' buffer as one batch: a single part as it is (its windows are then views of
-    it). Copying the rest of a 1 M-event chunk for every window moved ~26 GB, 2.4 s, over the large
-    E2V bench scene."""
-    return buf[0] if len(buf) == 1 else Events.concatenate(buf)
-
-
 def rechunk_by_count(src: Iterator[Events], n: int) -> Iterator[Events]:
     """Sorted batches of any size -> batches of exactly ``n`` events (the last one shorter)."""
     buf: list[Events] = []
@@ -248,7 +248,7 @@ def rechunk_by_count(src: Iterator[Events], n: int) -> Iterator[Events]:
         buf.append(ev)
         have += len(ev)
         while have >= n:
-            cat = _joined(buf)
+            cat = Events.joined(buf)
             yield cat[:n]
             rest = cat[n:]
             buf, have = ([rest] if len(rest) else []), len(rest)
@@ -269,7 +269,7 @@ def rechunk_by_time(src: Iterator[Events], dt_us: int, t0: int | None = None, t1
             start = int(ev.t[0])
         buf.append(ev)
         while int(ev.t[-1]) >= start + dt_us:
-            cat = _joined(buf)
+            cat = Events.joined(buf)
             k = int(np.searchsorted(cat.t, start + dt_us))
             yield cat[:k]
             buf = [cat[k:]]
