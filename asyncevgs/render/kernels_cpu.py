@@ -35,6 +35,7 @@ import numpy as np
 from numba import types
 from numba.extending import overload
 
+from asyncevgs.fastexp import exp_half
 from asyncevgs.render.kernels_bin import HL, _pad_even  # HL: pixels per column block of a tile's state
 
 _JIT = dict(cache=True, error_model="numpy")
@@ -51,18 +52,12 @@ def exp_neg(x):  # pragma: no cover - replaced by the numba overload below
 @overload(exp_neg, inline="always", jit_options={"fastmath": _FM})
 def _exp_neg_overload(x):
     if x == types.float32:
-        # exp(-x) = exp(-x/16)^16 with a degree-5 near-minimax polynomial for exp on [-0.5, 0]
+        # exp(-x) = exp(-x/16)^16 with fastexp's degree-5 polynomial for exp on [-0.5, 0]
         # (relative error 1e-8 there, ~2e-6 after the squarings in float32), no table lookups or
         # bit casts, so the pixel loop vectorises. Inputs beyond 8 return exp(-8) ~ 3.4e-4 < 1/255,
         # which the alpha threshold rejects anyway.
         def impl(x):
-            y = -min(x, np.float32(8.0)) * np.float32(0.0625)
-            p = np.float32(0.006473124317816126)
-            p = p * y + np.float32(0.040642448749591734)
-            p = p * y + np.float32(0.16639898291505012)
-            p = p * y + np.float32(0.4999677882169052)
-            p = p * y + np.float32(0.9999985558489021)
-            p = p * y + np.float32(0.9999999892354032)
+            p = exp_half(-min(x, np.float32(8.0)) * np.float32(0.0625))
             p = p * p
             p = p * p
             p = p * p
