@@ -60,7 +60,7 @@ class PipelineConfig:
     e2v_fine_windows: int | None = schedule.FINE_WINDOWS  # e2v run --fine-windows (None: every window, slower)
     e2v_balance: str = "auto"  # e2v run --balance (auto | on | off: the per-pixel polarity balance)
     e2v_precision: str = (
-        "auto"  # e2v run --precision: auto (bf16 where the CPU has it natively, else int8 on x86), fp32, bf16, int8
+        "auto"  # e2v run --precision: auto (int8 on x86 with AVX2, else bf16 where native, else fp32), fp32, bf16, int8
     )
     max_steps: int | None = None  # cap on the training steps (asyncevgs train --max-steps)
     seed: int = 0
@@ -354,7 +354,7 @@ class Run:
     e2v_balance: Literal["auto", "on", "off"] = "auto"
     """Per-pixel polarity balance of the events (see 'asyncevgs e2v run --help'); auto: on noisy streams."""
     e2v_precision: Literal["auto", "fp32", "bf16", "int8"] = "auto"
-    """The E2V network's arithmetic: auto: bf16 where the CPU computes it natively (1.4-1.6x at 320x180), else int8 (x86), else fp32."""
+    """The E2V network's arithmetic: auto: int8 on x86 CPUs with AVX2, else bf16 where the CPU computes it natively, else fp32."""
     max_steps: int | None = None
     """Cap on the training steps (a quicker, weaker run)."""
     seed: int = 0

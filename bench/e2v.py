@@ -97,7 +97,7 @@ class Args:
     sections: str = "synth,scenes,scenes3d,real,speed"  # which parts to run
     noise: str = "clean,realistic"  # noise presets of the simulated sections
     balance: str = "auto"  # learned: e2v run's --balance (auto | on | off; asyncevgs/e2v/balance.py)
-    # learned: e2v run's --precision: auto (bf16 where the CPU has it natively, else int8 on x86), fp32, bf16, int8
+    # learned: e2v run's --precision: auto (int8 on x86 with AVX2, else bf16 where native, else fp32), fp32, bf16, int8
     precision: str = "auto"
     name: str = "e2v"  # results file: bench/results/NAME.json
     regenerate: bool = False  # re-simulate the held-out 3D scenes even when cached

@@ -4,6 +4,7 @@
     .venv/bin/python bench/e2v_stage.py --precisions fp32 int8 --avx2-code   # the code an AVX2-only CPU runs
     .venv/bin/python bench/e2v_stage.py --scenes demo --every-window
     .venv/bin/python bench/e2v_stage.py --scenes large --precisions fp32 --ensemble-variants   # fp32's time levers
+    .venv/bin/python bench/e2v_stage.py --scenes large --precisions int8 --ensemble-variants --ensemble-precision int8 --avx2-code
 
 Scenes (simulated once, cached under bench/results/scenes/):
 
@@ -18,7 +19,8 @@ Each run is ``run_e2v`` with the defaults of ``e2v run`` and ``--num-frames`` 2x
 ``asyncevgs run`` and the demo call it): reading, the noise gate, the scan, the network, fusion,
 preprocessing and PNG writing. The frames' quality is what ``bench/e2v.py`` scores (held-out 3D set,
 same code path, per precision: the model card); here each variant's frames of a scene are compared
-with its fp32 default frames (SSIM of the written PNGs). Each row is the fastest of ``--repeats`` runs;
+with its fp32 default frames (SSIM of the written PNGs; without an fp32 run, with the default frames of
+``--ensemble-precision``). Each row is the fastest of ``--repeats`` runs;
 variants run in turn, so the first does not alone pay for cold caches when repeats > 1. Compare rows
 of one run only (the machine's speed varies by the hour). JSON: bench/results/<name>.json.
 """
@@ -75,7 +77,8 @@ class Args:
     # bf16 is skipped where the CPU has no native bf16 (and with --avx2-code); int8: FireNet's convolutions in oneDNN int8
     precisions: tuple[Literal["fp32", "bf16", "int8"], ...] = ("fp32", "bf16", "int8")
     every_window: bool = False  # also the old schedule (--fine-windows None: the network sees every window; slow)
-    ensemble_variants: bool = False  # also fp32 with the mirror ensemble on the last 4 / 2 fine windows and without it
+    ensemble_variants: bool = False  # also the mirror ensemble on the last 4 / 2 fine windows and without it
+    ensemble_precision: Literal["fp32", "bf16", "int8"] = "fp32"  # the precision of the --ensemble-variants runs
     repeats: int = 1  # runs per variant, in turn; each row keeps the fastest
     threads: int = 2  # torch threads
     # AVX2 code on an AVX-512 CPU: oneDNN capped at AVX2 (ONEDNN_MAX_CPU_ISA: the convolutions), torch's own kernels
@@ -129,7 +132,7 @@ def main(a: Args) -> int:
         if a.every_window:
             variants.append(("fp32", "every-window"))
         if a.ensemble_variants:
-            variants += [("fp32", v) for v in ("ensemble-4", "ensemble-2", "no-flips")]
+            variants += [(a.ensemble_precision, v) for v in ("ensemble-4", "ensemble-2", "no-flips")]
         best: dict[tuple[str, str], dict] = {}
         for _ in range(a.repeats):
             for prec, sched in variants:
@@ -149,7 +152,8 @@ def main(a: Args) -> int:
                                                events=n_events, network=s["network"], ensemble=meta["ensemble"],
                                                fusion=meta["fusion"], frames=s["num_frames"], out=str(out), isa=isa,
                                                code=code, int8=meta.get("int8"))  # fmt: skip
-        ref = best.get(("fp32", "default"))
+        # frames against fp32's default, else (no fp32 run) against the default of the variants' own precision
+        ref = best.get(("fp32", "default")) or best.get((a.ensemble_precision, "default"))
         if ref is not None:
             x, tx = _frames(Path(ref["out"]))
             for r in best.values():
@@ -158,14 +162,16 @@ def main(a: Args) -> int:
                 y, ty = _frames(Path(r["out"]))
                 if ty != tx:
                     raise SystemExit(f"{r['out']}: frames at other times than {ref['out']}; cannot compare them")
-                r["ssim_vs_fp32_default"] = float(ssim(torch.from_numpy(x)[:, None], torch.from_numpy(y)[:, None]).mean())
+                r["ssim_vs_ref"] = float(ssim(torch.from_numpy(x)[:, None], torch.from_numpy(y)[:, None]).mean())
+                r["ssim_ref"] = f"{ref['precision']} default"
         rows += best.values()
-    print("\n| scene | events | precision | schedule | network | windows | seconds | SSIM vs fp32 default |")
+    print("\n| scene | events | precision | schedule | network | windows | seconds | frames' SSIM vs (reference) |")
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        sv = r.get("ssim_vs_fp32_default")
+        sv = r.get("ssim_vs_ref")
+        sv = "-" if sv is None else f"{sv:.4f} ({r['ssim_ref']})"
         print(f"| {r['scene']} | {r['events'] / 1e6:.1f} M | {r['precision']} | {r['schedule']} | {r['network']} | {r['windows']} | "
-              f"{r['seconds']:.1f} | {'-' if sv is None else f'{sv:.4f}'} |")  # fmt: skip
+              f"{r['seconds']:.1f} | {sv} |")  # fmt: skip
     path = RESULTS / f"{a.name}.json"
     write_json(path, {"isa": isa, "native_bf16": has_native_bf16(), "code": code, "threads": a.threads, "repeats": a.repeats,
                       "rows": rows})  # fmt: skip

@@ -46,7 +46,7 @@ class Run:
     """--balance: pseudo-events added to both polarities' counts (pixels with few events keep weights near 1)"""
     hpf_cutoff_hz: float = 5.0  # hpf method: cutoff frequency in Hz (alpha = 2 pi f rad/s)
     precision: Literal["auto", "fp32", "bf16", "int8"] = "auto"
-    """the network's arithmetic: auto: bf16 where the CPU computes it natively (AVX512_BF16 / AMX: 1.4-1.6x at 320x180, held-out SSIM -0.0002), else int8 (x86: FireNet's convolutions in oneDNN int8 after a float32 calibration on the stream's first 16 calls; held-out SSIM -0.0005), else fp32; bf16 elsewhere is emulated and slower"""
+    """the network's arithmetic: auto: int8 on x86 CPUs with AVX2 (FireNet's convolutions in oneDNN int8 after a float32 calibration on the stream's first 16 calls; held-out SSIM -0.0005; the same frames on AVX2 and AVX-512 CPUs), else bf16 where the CPU computes it natively (AVX512_BF16 / AMX), else fp32; bf16 elsewhere is emulated and slower"""
     threads: int = 2  # torch CPU threads
     seed: int = 0  # no randomness is used; kept for the uniform interface
 

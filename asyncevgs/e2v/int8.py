@@ -15,8 +15,10 @@ channel's largest value, times ``margin``. A value beyond the range saturates; e
 ``check_every``-th call measures the features' largest value over their range (:attr:`Int8FireNet.peak`:
 above 1 means some values were clamped).
 
-Quantising the inputs is one pass in numba per convolution input (``_quant_cat``), fused with the
-GRU's concatenation and its reset product; :func:`quant_cat_reference` is its pure-torch reference.
+The update and reset gates run as one convolution of 32 output channels (:func:`stacked_conv`). Every
+elementwise step between two convolutions is one numba pass that also writes the next convolution's
+u8 codes (``int8_ops``: the sigmoids and the reset product, the tanh and the blend, the residual's
+sum and ReLU), each with a pure-torch reference there.
 """
 
 from __future__ import annotations
@@ -24,65 +26,31 @@ from __future__ import annotations
 import platform
 from typing import Any
 
-import numba as nb
 import numpy as np
 import torch
 from torch import nn
 
-from asyncevgs.e2v.models import FireNet, tanh_, zero_state
+from asyncevgs.e2v.int8_ops import ZP, blend, gates, quant_cat, residual_out
+from asyncevgs.e2v.models import FireNet, zero_state
 from asyncevgs.errors import InputError
 
 # weights in [-63, 63] (7 bits): CPUs without VNNI (AVX2) multiply u8 x s8 pairs into int16 with saturation
 # (vpmaddubsw; 2 x 255 x 127 overflows), which 63 avoids; AVX2 and AVX-512 VNNI then give the same images
 W_MAX = 63
-ZP = 128  # the zero point of every quantised input (u8): q = round(x / s) + 128
-_JIT = dict(cache=True, error_model="numpy", fastmath=True)
 
 
-@nb.njit(inline="always", **_JIT)
-def _q(v):  # pragma: no cover - compiled
-    """One scaled value v = x / s as its u8 code: clamp(round(v) + 128, 0, 255), rounding half up."""
-    return np.uint8(min(max(v + (ZP + 0.5), 0.0), 255.0))
-
-
-@nb.njit(parallel=True, **_JIT)
-def _quant_cat(a, b, r, inv, out):  # pragma: no cover - compiled
-    """out[p, :C1] = q(a[p]), out[p, C1:] = q(b[p] * r[p]) (r None: q(b[p]); numba compiles the two cases
-    apart), q(x) = :func:`_q` of x inv[c]. a [P, C1], b / r [P, C2] (C2 may be 0) float32, inv [C1 + C2]
-    float32, out [P, C1 + C2] uint8. Branch- and reduction-free inner loops, so that they vectorise (a
-    saturation count here was 4x slower)."""
-    P, C1 = a.shape
-    C2 = b.shape[1]
-    for p in nb.prange(P):
-        for c in range(C1):
-            out[p, c] = _q(a[p, c] * inv[c])
-        for c in range(C2):
-            out[p, C1 + c] = _q(b[p, c] * (np.float32(1.0) if r is None else r[p, c]) * inv[C1 + c])
-
-
-def _rows(t: torch.Tensor) -> np.ndarray:
-    """A channels-last float32 / uint8 tensor [B, C, H, W] as the [B H W, C] array it stores (a view)."""
-    if not t.is_contiguous(memory_format=torch.channels_last):
-        t = t.contiguous(memory_format=torch.channels_last)
-    return t.permute(0, 2, 3, 1).reshape(-1, t.shape[1]).numpy()
-
-
-def quant_cat(a: torch.Tensor, b: torch.Tensor | None, inv: np.ndarray, r: torch.Tensor | None = None) -> torch.Tensor:
-    """Quantised ``cat([a, b * r], 1)``: [B, C1 + C2, H, W] uint8, channels-last. a [B, C1, H, W], b / r
-    [B, C2, H, W] float32 (b None: ``a`` alone; r None: ``b`` as it is); ``inv`` [C1 + C2]: 1 / scale."""
-    B, C1, H, W = a.shape
-    C2 = 0 if b is None else b.shape[1]
-    out = torch.empty(B, C1 + C2, H, W, dtype=torch.uint8, memory_format=torch.channels_last)
-    bb = _rows(b) if b is not None else np.zeros((B * H * W, 0), np.float32)
-    _quant_cat(_rows(a), bb, None if r is None else _rows(r), inv, _rows(out))
+def stacked_conv(*convs: nn.Conv2d) -> nn.Conv2d:
+    """One convolution whose output channels are those of ``convs`` in turn (same input, kernel and
+    geometry): the GRU's update and reset gates as one oneDNN call, 1.2x (AVX-512 VNNI) to 1.3x (AVX2)
+    faster than two at 16 output channels."""
+    c0 = convs[0]
+    out = nn.Conv2d(c0.in_channels, sum(c.out_channels for c in convs), c0.kernel_size, c0.stride, c0.padding, c0.dilation,
+                    bias=c0.bias is not None)  # fmt: skip
+    with torch.no_grad():
+        out.weight.copy_(torch.cat([c.weight for c in convs]))
+        if c0.bias is not None:
+            out.bias.copy_(torch.cat([c.bias for c in convs]))
     return out
-
-
-def quant_cat_reference(a: torch.Tensor, b: torch.Tensor | None, inv: np.ndarray, r: torch.Tensor | None = None) -> torch.Tensor:
-    """Pure-torch :func:`quant_cat` (the test's reference): round half up, then clamp to [0, 255]."""
-    x = a if b is None else torch.cat([a, b if r is None else b * r], 1)
-    v = x * torch.as_tensor(inv, dtype=torch.float32)[None, :, None, None] + (ZP + 0.5)
-    return v.clamp(0, 255).floor().to(torch.uint8)
 
 
 class QConv:
@@ -188,33 +156,39 @@ class Int8FireNet(nn.Module):
         q: dict[str, Any] = {}
         for g in ("G1", "G2"):
             inv, gru = np.concatenate([feat(g), state]), getattr(m, g)
-            q[g] = (inv, QConv(gru.update_gate, inv), QConv(gru.reset_gate, inv), QConv(gru.out_gate, inv))
+            q[g] = (inv, QConv(stacked_conv(gru.update_gate, gru.reset_gate), inv), QConv(gru.out_gate, inv))
         for r in ("R1", "R2"):
             blk, inv2 = getattr(m, r), feat(r)
-            q[r] = (state, QConv(blk.conv1, state, relu=True), inv2, QConv(blk.conv2, inv2))
-        self._q = q
+            q[r] = (QConv(blk.conv1, state, relu=True), inv2, QConv(blk.conv2, inv2))
+        self._q, self._state_inv = q, state
+
+    def _due(self) -> bool:
+        return self.stats["calls"] % self.check_every == 0
 
     def _check(self, key: str, x: torch.Tensor) -> None:
-        if self.stats["calls"] % self.check_every == 0:
+        if self._due():
             self.stats["peak"] = max(self.stats["peak"] or 0.0, float((_channel_max(x) / self._top[key]).max()))
 
-    def _gru(self, g: str, x: torch.Tensor, prev: torch.Tensor | None) -> torch.Tensor:
-        inv, upd, rst, out = self._q[g]  # type: ignore[index]
-        if prev is None:
-            prev = zero_state(x, self.cfg.base_num_channels)
-        self._check(g, x)
-        q1 = quant_cat(x, prev, inv)
-        update = upd(q1).sigmoid_()
-        reset = rst(q1).sigmoid_()
-        q2 = quant_cat(x, prev, inv, reset)
-        return torch.lerp(prev, tanh_(out(q2)), update)
+    def _gru(self, g: str, q1: torch.Tensor, prev: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The ConvGRU on its input's codes ``q1`` (of cat(x, prev)): the new state and its codes."""
+        inv, upd_rst, out = self._q[g]  # type: ignore[index]
+        update = gates(upd_rst(q1), q1, prev, inv)  # q1 is now the out gate's input
+        return blend(out(q1), update, prev, self._state_inv)
 
-    def _res(self, r: str, s: torch.Tensor) -> torch.Tensor:
-        inv1, conv1, inv2, conv2 = self._q[r]  # type: ignore[index]
-        y = conv1(quant_cat(s, None, inv1))
+    def _res(self, r: str, s: torch.Tensor, qs: torch.Tensor, nxt: tuple[str, torch.Tensor] | None = None):
+        """The residual block on the state ``s`` (codes ``qs``): its output, or with ``nxt`` (the next
+        GRU's name and state) the codes of cat(output, state) that GRU takes."""
+        conv1, inv2, conv2 = self._q[r]  # type: ignore[index]
+        y = conv1(qs)
         self._check(r, y)
-        q = quant_cat(y, None, inv2)
-        return conv2(q).add_(s).relu_()
+        c2 = conv2(quant_cat(y, None, inv2))
+        if nxt is None:
+            return residual_out(c2, s)[0]
+        g, prev = nxt
+        x, q = residual_out(c2, s, prev, self._q[g][0], keep=self._due())  # type: ignore[index]
+        if x is not None:
+            self._check(g, x)
+        return q
 
     def forward(self, voxel: torch.Tensor, states: list | None = None) -> tuple[torch.Tensor, list]:
         if torch.is_grad_enabled():
@@ -228,11 +202,14 @@ class Int8FireNet(nn.Module):
             return m(voxel, states)
         if self._q is None:
             self._build()
-        s1, s2 = states if states is not None else (None, None)
+        c = self.cfg.base_num_channels
         voxel = voxel.float().contiguous(memory_format=torch.channels_last)
         x = m.head(voxel[:, : m._trunk_in]).contiguous(memory_format=torch.channels_last)
-        s1 = self._gru("G1", x, s1)
-        x = self._res("R1", s1)
-        s2 = self._gru("G2", x, s2)
-        x = self._res("R2", s2)
+        s1, s2 = states if states is not None else (None, None)
+        s1 = zero_state(x, c) if s1 is None else s1
+        s2 = zero_state(x, c) if s2 is None else s2
+        self._check("G1", x)
+        s1, qs1 = self._gru("G1", quant_cat(x, s1, self._q["G1"][0]), s1)
+        s2, qs2 = self._gru("G2", self._res("R1", s1, qs1, ("G2", s2)), s2)
+        x = self._res("R2", s2, qs2)
         return m.readout(x, voxel), [s1, s2]

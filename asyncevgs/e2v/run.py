@@ -69,6 +69,7 @@ from asyncevgs.e2v.voxel import WindowSpec, count_for_num_frames, frame_schedule
 from asyncevgs.errors import InputError
 from asyncevgs.events.size import SensorSize, resolve_sensor_size, scene_sensor_size
 from asyncevgs.fileio import write_image, write_json
+from asyncevgs.sysinfo import keep_freed_memory
 
 Method = Literal["learned", "hpf", "checkpoint"]
 Network = Literal["auto", "general", "clean"]
@@ -108,10 +109,10 @@ class E2VRunConfig:
     preprocess_cfg: PreprocessConfig = field(default_factory=PreprocessConfig)
     hpf_cutoff_hz: float = 5.0  # hpf cutoff (alpha = 2 pi f rad/s)
     hpf_contrast: float | None = None  # hpf per-event log step; None: the scene's threshold, else 0.2
-    # the network's arithmetic: bf16 autocast (AVX512_BF16, 320x180: 1.4-1.6x the speed, held-out SSIM -0.0002;
-    # at 160x90 no faster), fp32, int8 (FireNet's gate and residual convolutions in oneDNN int8 after a
-    # float32 calibration on the stream's first calls: int8.py), or auto: bf16 where the CPU computes it
-    # natively (sysinfo.has_native_bf16), else int8 (x86 with AVX2, FireNet), else fp32
+    # the network's arithmetic: int8 (FireNet's gate and residual convolutions in oneDNN int8 after a float32
+    # calibration on the stream's first calls: int8.py; the same frames on AVX2 and AVX-512 CPUs), bf16 autocast
+    # (AVX512_BF16 only), fp32, or auto: int8 where it runs (x86 with AVX2, FireNet), else bf16 where the CPU
+    # computes it natively (sysinfo.has_native_bf16), else fp32
     precision: Precision = "auto"
     threads: int = 2  # torch CPU threads
     progress: bool = True  # tqdm bar on stderr
@@ -129,17 +130,25 @@ class E2VRunConfig:
 
 
 def resolve_precision(p: Precision) -> Literal["fp32", "bf16", "int8"]:
-    """``auto`` -> bf16 where the CPU has native bf16, else int8 where it runs (``int8.int8_available``:
-    x86 with AVX2, torch with oneDNN), else fp32; the others as they are. (A run falls back from auto's
-    int8 to fp32 for a network that int8 does not cover: ``_with_precision``.)"""
+    """``auto`` -> int8 where it runs (``int8.int8_available``: x86 with AVX2, torch with oneDNN), else
+    bf16 where the CPU has native bf16, else fp32; the others as they are. (A run falls back from auto's
+    int8 for a network that int8 does not cover: ``_with_precision``.) int8 leads on CPUs with native bf16
+    too (session 22: the large bench scene 50-54 s against bf16's 65-66 s), and its frames are the same on
+    AVX2 and AVX-512 machines."""
     if p not in ("auto", "fp32", "bf16", "int8"):
         raise InputError(f"unknown --precision {p!r} (auto | fp32 | bf16 | int8)")
     if p == "auto":
         from asyncevgs.e2v.int8 import int8_available
-        from asyncevgs.sysinfo import has_native_bf16
 
-        return "bf16" if has_native_bf16() else "int8" if int8_available() else "fp32"
+        return "int8" if int8_available() else _float_auto()
     return p
+
+
+def _float_auto() -> Literal["fp32", "bf16"]:
+    """``auto`` where int8 does not apply: bf16 where the CPU computes it natively, else fp32."""
+    from asyncevgs.sysinfo import has_native_bf16
+
+    return "bf16" if has_native_bf16() else "fp32"
 
 
 def _resolve_input(inp: Path, cfg: E2VRunConfig) -> tuple[Path, SensorSize, int | None, float | None]:
@@ -180,8 +189,8 @@ def _model_for(cfg: E2VRunConfig, which: Literal["general", "clean"]) -> torch.n
 
 def _with_precision(model: torch.nn.Module, precision: str, asked: str) -> tuple[torch.nn.Module, str]:
     """The model as it runs at ``precision`` (int8: ``int8.Int8FireNet``, inside the mirror ensemble), and
-    the precision it runs at: ``auto``'s int8 falls back to fp32 for a network int8 refuses (E2VID); asked
-    for by name, the refusal stands."""
+    the precision it runs at: ``auto``'s int8 falls back to bf16 where native, else fp32, for a network int8
+    refuses (E2VID); asked for by name, the refusal stands."""
     if precision != "int8":
         return model, precision
     from asyncevgs.e2v.int8 import Int8FireNet
@@ -190,7 +199,7 @@ def _with_precision(model: torch.nn.Module, precision: str, asked: str) -> tuple
         q = Int8FireNet(unwrap(model))  # refuses what it cannot run (E2VID, an even kernel)
     except InputError:
         if asked == "auto":
-            return model, "fp32"
+            return model, _float_auto()
         raise
     return (FlipEnsemble(q) if isinstance(model, FlipEnsemble) else q), "int8"
 
@@ -372,7 +381,8 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
     (``weights``, ``noise_gate``). The clean network's frames get a slow high-pass filter image blended
     in (``fusion.py``; ``frames.json``: ``fusion``, None when off). The reconstruction is
     :func:`stream_e2v`'s (the one ``evaluate`` scores); this adds reading, clipping, preprocessing and
-    writing."""
+    writing. It makes glibc keep the memory this process frees for reuse (``sysinfo.keep_freed_memory``;
+    ``ASYNCEVGS_MALLOC=system`` leaves malloc alone)."""
     from tqdm import tqdm
 
     from asyncevgs.events import open_events
@@ -386,7 +396,8 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         raise InputError("--out must not be inside the input scene folder (derived files go elsewhere)", out)
     ev_path, size, default_frames, contrast = _resolve_input(inp, cfg)
     torch.set_num_threads(max(1, cfg.threads))
-    import numba  # the int8 quantiser's threads (numba's default: every core)
+    keep_freed_memory()  # 15 MB feature maps: reuse freed memory instead of faulting in new pages (sysinfo)
+    import numba  # the int8 kernels' threads (numba's default: every core)
 
     numba.set_num_threads(max(1, min(cfg.threads, numba.config.NUMBA_NUM_THREADS)))
     t_start = time.perf_counter()

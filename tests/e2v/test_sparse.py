@@ -201,7 +201,7 @@ def test_bf16_inference_follows_fp32_and_is_recorded(monkeypatch) -> None:
     assert bf16.images.dtype == fp32.images.dtype == np.float32
     assert not np.array_equal(bf16.images, fp32.images)  # bf16 did run
     assert np.abs(bf16.images - fp32.images).max() < 0.03  # ... and follows the float32 images
-    # auto: bf16 only where the CPU computes it natively (elsewhere int8 where available: test_int8.py)
+    # without int8, auto is bf16 only where the CPU computes it natively (with int8: test_int8.py)
     monkeypatch.setattr("asyncevgs.e2v.int8.int8_available", lambda: False)
     for native, want in ((True, "bf16"), (False, "fp32")):
         monkeypatch.setattr("asyncevgs.sysinfo.has_native_bf16", lambda n=native: n)
