@@ -149,6 +149,8 @@ def residual_out(
     q = None if nxt is None else _empty(s, s.shape[1] + nxt.shape[1], torch.uint8)
     if x is None and q is None:
         raise ValueError("residual_out: nothing to write (keep=False and no next state)")
+    if q is not None and inv is None:
+        raise ValueError("residual_out: the next state's codes need inv")
     xr, nr = (None if x is None else rows(x)), (None if nxt is None else rows(nxt))
     _residual_out(rows(c2), rows(s), xr, nr, None if q is None else _f32(inv), None if q is None else rows(q))
     return x, q

@@ -266,6 +266,8 @@ def test_fused_int8_kernels_match_their_references() -> None:
     assert qo is None and torch.allclose(xo, x_want, atol=1e-6, rtol=0)
     with pytest.raises(ValueError, match="nothing to write"):
         q8o.residual_out(c2, s, keep=False)
+    with pytest.raises(ValueError, match="need inv"):
+        q8o.residual_out(c2, s, nxt)
 
 
 def test_stacked_conv_is_its_parts() -> None:
