@@ -67,8 +67,8 @@ def keep_freed_memory() -> bool:
     ``MALLOC_MMAP_THRESHOLD_`` and ``MALLOC_TRIM_THRESHOLD_`` in-process).
 
     Why: a 320x180 batch of 4 float32 feature maps is 15 MB, and every tensor of that size that torch
-    allocated was a new mapping whose 3,700 pages the kernel faulted in and zeroed on first touch: 4,000-7,000
-    page faults per FireNet step, 1.4x its time (58 -> 41 ms a step in int8). The cost: the process's
+    allocated was a new mapping whose 3,700 pages the kernel faulted in and zeroed on first touch: 2,900-7,400
+    page faults per int8 FireNet step at batch 4 (360-1,440 after this), 1.1-1.2x its time. The cost: the process's
     resident memory stays near its peak instead of shrinking after each step. Once per process; returns
     whether it took effect (glibc only; ``ASYNCEVGS_MALLOC=system`` in the environment leaves malloc alone)."""
     import ctypes

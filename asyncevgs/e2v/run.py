@@ -133,7 +133,7 @@ def resolve_precision(p: Precision) -> Literal["fp32", "bf16", "int8"]:
     """``auto`` -> int8 where it runs (``int8.int8_available``: x86 with AVX2, torch with oneDNN), else
     bf16 where the CPU has native bf16, else fp32; the others as they are. (A run falls back from auto's
     int8 for a network that int8 does not cover: ``_with_precision``.) int8 leads on CPUs with native bf16
-    too (session 22: the large bench scene 50-54 s against bf16's 65-66 s), and its frames are the same on
+    too (session 22: the large bench scene 50-54 s against bf16's 62-66 s), and its frames are the same on
     AVX2 and AVX-512 machines."""
     if p not in ("auto", "fp32", "bf16", "int8"):
         raise InputError(f"unknown --precision {p!r} (auto | fp32 | bf16 | int8)")

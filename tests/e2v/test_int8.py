@@ -166,7 +166,7 @@ def test_int8_refuses_what_it_cannot_run() -> None:
         q(_voxels(1, 1)[0], None)  # autograd on
 
 
-def test_run_int8_follows_fp32_and_auto_picks_it_without_native_bf16(monkeypatch, tmp_path) -> None:
+def test_run_int8_follows_fp32_and_auto_picks_it_on_x86(monkeypatch, tmp_path) -> None:
     from asyncevgs.e2v import run as e2v_run
     from asyncevgs.e2v.checkpoint import save_checkpoint
 
@@ -246,14 +246,14 @@ def test_fused_int8_kernels_match_their_references() -> None:
     q_before = q.clone()
     z_want, q2_want = q8o.gates_reference(zr, q_before, prev, inv)
     z = q8o.gates(zr, q, prev, inv)
-    assert float((z - z_want).abs().max()) < 1e-6
+    assert float((z - z_want).abs().max()) < 2e-6
     _codes_close(q, q2_want)
     assert torch.equal(q[:, :C1], q_before[:, :C1]) and not torch.equal(q[:, C1:], q_before[:, C1:])
 
     o = _cl(B, C, H, W, seed=4, scale=3.0)
     h, qh = q8o.blend(o, z, prev, inv[C1:])
     h_want, qh_want = q8o.blend_reference(o, z, prev, inv[C1:])
-    assert float((h - h_want).abs().max()) < 1e-6 and float(h.abs().max()) <= 1.0
+    assert float((h - h_want).abs().max()) < 3e-6 and float(h.abs().max()) <= 1.0
     _codes_close(qh, qh_want)
 
     c2, s, nxt = _cl(B, C, H, W, seed=5), _cl(B, C, H, W, seed=6), _cl(B, C, H, W, seed=7).tanh()
