@@ -51,36 +51,3 @@ def cpu_isa() -> str:
         if isa in flags:
             return isa.upper().replace("F", "") if isa == "avx512f" else isa.upper()
     return platform.machine()
-
-
-# glibc's mallopt parameters (malloc.h)
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
-MMAP_THRESHOLD_MAX = 32 * 1024 * 1024  # glibc's ceiling on 64-bit systems
-TRIM_THRESHOLD = 1024 * 1024 * 1024
-
-
-@functools.cache
-def keep_freed_memory() -> bool:
-    """Make glibc's malloc keep the memory a process frees for its next allocations: blocks up to 32 MB come
-    from the heap instead of fresh ``mmap`` regions, and up to 1 GB of free memory at the heap's top stays
-    mapped (``mallopt(M_MMAP_THRESHOLD)``, ``mallopt(M_TRIM_THRESHOLD)``; the environment's
-    ``MALLOC_MMAP_THRESHOLD_`` and ``MALLOC_TRIM_THRESHOLD_`` in-process).
-
-    Why: a 320x180 batch of 4 float32 feature maps is 15 MB, and every tensor of that size that torch
-    allocated was a new mapping whose 3,700 pages the kernel faulted in and zeroed on first touch: 2,900-7,400
-    page faults per int8 FireNet step at batch 4 (360-1,440 after this), 1.1-1.2x its time. The cost: the process's
-    resident memory stays near its peak instead of shrinking after each step. Once per process; returns
-    whether it took effect (glibc only; ``ASYNCEVGS_MALLOC=system`` in the environment leaves malloc alone)."""
-    import ctypes
-    import os
-
-    if os.environ.get("ASYNCEVGS_MALLOC", "").lower() == "system" or platform.system() != "Linux":
-        return False
-    try:
-        libc = ctypes.CDLL(None)
-        if not hasattr(libc, "mallopt") or not hasattr(libc, "gnu_get_libc_version"):
-            return False  # not glibc (musl has no such tuning)
-        ok = libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_MAX) == 1
-        return libc.mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1 and ok
-    except OSError:
-        return False

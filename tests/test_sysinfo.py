@@ -2,13 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import platform
-import subprocess
-import sys
-
-import pytest
-
 from asyncevgs import sysinfo
 
 INTEL = """processor\t: 0
@@ -30,22 +23,3 @@ def test_flags_come_from_the_first_flags_line_only(monkeypatch) -> None:
         assert sysinfo.cpu_isa() == isa and sysinfo.has_native_bf16() is bf16
     monkeypatch.setattr(sysinfo, "cpu_flags", lambda: frozenset())
     assert sysinfo.cpu_isa() == sysinfo.platform.machine() and not sysinfo.has_native_bf16()
-
-
-@pytest.mark.skipif(platform.system() != "Linux", reason="glibc's malloc only")
-def test_keep_freed_memory_takes_effect_once_and_can_be_refused() -> None:
-    """keep_freed_memory's mallopt calls succeed on glibc (True), ASYNCEVGS_MALLOC=system refuses them (False),
-    and the process computes on; in a subprocess, so that this one's malloc is left alone."""
-    code = (
-        "import torch\n"
-        "from asyncevgs.sysinfo import keep_freed_memory\n"
-        "first, again = keep_freed_memory(), keep_freed_memory()\n"
-        "x = sum(float(torch.ones(4_000_000).sum()) for _ in range(5))\n"
-        "print(first, again, x)\n"
-    )
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
-    for mode, want in (("", "True True"), ("system", "False False")):
-        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                           env={**env, "ASYNCEVGS_MALLOC": mode})  # fmt: skip
-        assert r.returncode == 0, r.stderr[-2000:]
-        assert r.stdout.split() == [*want.split(), "20000000.0"]

@@ -69,7 +69,6 @@ from asyncevgs.e2v.voxel import WindowSpec, count_for_num_frames, frame_schedule
 from asyncevgs.errors import InputError
 from asyncevgs.events.size import SensorSize, resolve_sensor_size, scene_sensor_size
 from asyncevgs.fileio import write_image, write_json
-from asyncevgs.sysinfo import keep_freed_memory
 
 Method = Literal["learned", "hpf", "checkpoint"]
 Network = Literal["auto", "general", "clean"]
@@ -133,7 +132,7 @@ def resolve_precision(p: Precision) -> Literal["fp32", "bf16", "int8"]:
     """``auto`` -> int8 where it runs (``int8.int8_available``: x86 with AVX2, torch with oneDNN), else
     bf16 where the CPU has native bf16, else fp32; the others as they are. (A run falls back from auto's
     int8 for a network that int8 does not cover: ``_with_precision``.) int8 leads on CPUs with native bf16
-    too (session 22: the large bench scene 50-54 s against bf16's 62-66 s), and its frames are the same on
+    too (session 22: the large bench scene 42-54 s against bf16's 47-66 s, in pairs), and its frames are the same on
     AVX2 and AVX-512 machines."""
     if p not in ("auto", "fp32", "bf16", "int8"):
         raise InputError(f"unknown --precision {p!r} (auto | fp32 | bf16 | int8)")
@@ -381,8 +380,7 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
     (``weights``, ``noise_gate``). The clean network's frames get a slow high-pass filter image blended
     in (``fusion.py``; ``frames.json``: ``fusion``, None when off). The reconstruction is
     :func:`stream_e2v`'s (the one ``evaluate`` scores); this adds reading, clipping, preprocessing and
-    writing. It makes glibc keep the memory this process frees for reuse (``sysinfo.keep_freed_memory``;
-    ``ASYNCEVGS_MALLOC=system`` leaves malloc alone)."""
+    writing."""
     from tqdm import tqdm
 
     from asyncevgs.events import open_events
@@ -396,7 +394,6 @@ def run_e2v(input_path: str | Path, out_dir: str | Path, cfg: E2VRunConfig | Non
         raise InputError("--out must not be inside the input scene folder (derived files go elsewhere)", out)
     ev_path, size, default_frames, contrast = _resolve_input(inp, cfg)
     torch.set_num_threads(max(1, cfg.threads))
-    keep_freed_memory()  # 15 MB feature maps: reuse freed memory instead of faulting in new pages (sysinfo)
     import numba  # the int8 kernels' threads (numba's default: every core)
 
     numba.set_num_threads(max(1, min(cfg.threads, numba.config.NUMBA_NUM_THREADS)))
