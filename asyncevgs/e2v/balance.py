@@ -95,7 +95,8 @@ def polarity_gains(n_on: np.ndarray, n_off: np.ndarray, cfg: BalanceConfig | Non
 def signed_weights(p: np.ndarray, idx: np.ndarray, gains: PolarityGains | None) -> np.ndarray:
     """Each event's signed step as float64 [N] from its polarity ``p`` [N] and flat pixel index ``idx``
     [N] (``y * width + x``, which the caller has already): ``p`` itself without gains, else ``+g+`` /
-    ``-g-`` of its pixel."""
+    ``-g-`` of its pixel. The numpy reference of :func:`signed_weight`, which the compiled kernels (voxel
+    grid, high-pass filter) use; tests compare the two."""
     if gains is None:
         return p.astype(np.float64)
     return np.where(p > 0, gains.on[idx], -gains.off[idx])

@@ -117,8 +117,9 @@ def quant_cat(a: torch.Tensor, b: torch.Tensor | None, inv: np.ndarray, r: torch
     """Quantised ``cat([a, b * r], 1)``: [B, C1 + C2, H, W] uint8, channels-last. a [B, C1, H, W], b / r
     [B, C2, H, W] float32 (b None: ``a`` alone; r None: ``b`` as it is); ``inv`` [C1 + C2]: 1 / scale."""
     out = _empty(a, a.shape[1] + (0 if b is None else b.shape[1]), torch.uint8)
-    bb = rows(b) if b is not None else np.zeros((rows(a).shape[0], 0), np.float32)
-    _quant_cat(rows(a), bb, None if r is None else rows(r), _f32(inv), rows(out))
+    ra = rows(a)  # once: a layout other than channels-last is copied here
+    bb = rows(b) if b is not None else np.zeros((ra.shape[0], 0), np.float32)
+    _quant_cat(ra, bb, None if r is None else rows(r), _f32(inv), rows(out))
     return out
 
 

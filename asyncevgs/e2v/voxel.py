@@ -100,7 +100,8 @@ def _normalize_kernel(grid, out):  # pragma: no cover - compiled
 
 
 def normalize_voxel(grid: np.ndarray) -> np.ndarray:
-    """Zero mean, unit std over the non-zero voxels only (E2VID); zeros stay zero. Any shape."""
+    """Zero mean, unit std over the non-zero voxels only (E2VID); zeros stay zero. Any shape. The numpy
+    reference of the compiled ``_normalize_kernel`` that :func:`events_to_voxel` runs."""
     nz = grid != 0
     k = int(nz.sum())
     if k == 0:

@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from asyncevgs.e2v.balance import BalanceConfig, PolarityGains, count_polarities, polarity_gains, signed_weights
+from asyncevgs.e2v.balance import (
+    BalanceConfig,
+    PolarityGains,
+    count_polarities,
+    gain_arrays,
+    polarity_gains,
+    signed_weight,
+    signed_weights,
+)
 from asyncevgs.e2v.hpf import HighPassFilter
 from asyncevgs.e2v.stream import as_chunks, scan
 from asyncevgs.e2v.voxel import events_to_voxel
@@ -59,6 +67,10 @@ def test_voxel_and_filter_weigh_events_by_their_pixels_gains():
     idx = ev.y.astype(np.int64) * 2 + ev.x
     assert signed_weights(ev.p, idx, g).tolist() == [0.5, -3.0, 2.0, -0.25]
     assert signed_weights(ev.p, idx, None).tolist() == [1, -1, 1, -1]
+    for gains in (g, None):  # the compiled per-event weight the kernels use equals its numpy reference
+        on, off = gain_arrays(gains)
+        one = [signed_weight(int(pk), int(i), on, off) for pk, i in zip(ev.p, idx)]
+        assert one == signed_weights(ev.p, idx, gains).tolist()
     plain = events_to_voxel(ev, 2, 2, 1, normalize=False)
     ones = events_to_voxel(ev, 2, 2, 1, normalize=False, gains=PolarityGains(np.ones(2), np.ones(2)))
     np.testing.assert_array_equal(plain, ones)
